@@ -1,0 +1,1 @@
+//! The comparison controllers: RBFNN-SMC, DO-ISMC and a PID (being written).

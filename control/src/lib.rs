@@ -1,0 +1,38 @@
+//! `carpal-control`: the mathematics of Carpal. Pure, synchronous, no I/O; no `step()` in this
+//! crate allocates.
+//!
+//! Layout (one concept per file):
+//! - [`joint`]: joints (FE, AA, PS), per-joint arrays, the controller interface
+//!   ([`joint::Measurement`], [`joint::Reference`], [`joint::Command`], [`joint::Controller`]),
+//!   input saturation and constraint bounds.
+//! - [`plant`]: the simulated antagonistic PM wrist (paper eqs 1-11 plus valve delay and lag,
+//!   hysteresis, creep, FE-AA coupling, the patient's passive wrist, an IMU).
+//! - [`dlfnn`]: the double-loop fuzzy neural network disturbance estimator (eqs 14-26, 44).
+//! - [`ntsmc`]: the switching non-singular terminal sliding surface and control law (eqs 31-33).
+//! - [`constraint`]: the exponential constraint terms (eqs 27-30).
+//! - [`baseline`]: RBFNN-SMC, DO-ISMC and PID.
+//! - [`controllers`]: every controller by name, its parameters (TOML/JSON) and presets.
+//! - [`trajectory`]: desired trajectories with analytic derivatives, disturbance profiles d_L.
+//! - [`metrics`]: e_m, t_s, RMSE (eq 58), band error, violations, max |u|, recovery time.
+//! - [`gains`]: parameter checks (eqs 35, 38) and fixed-time bounds T1, T2 (eqs 39-40).
+//! - [`sim`]: the closed-loop runner: plant + controller + trajectory -> trace + metrics.
+//!
+//! Units: every public quantity names its unit (`theta_deg`, `dp_bar`, `t_s`). The plant works
+//! in SI internally and converts at its boundary.
+
+pub mod baseline;
+pub mod constraint;
+pub mod controllers;
+pub mod dlfnn;
+pub mod gains;
+pub mod joint;
+pub mod metrics;
+pub mod ntsmc;
+pub mod plant;
+pub mod sim;
+pub mod trajectory;
+
+pub use joint::{
+    BoundTarget, Bounds, Command, Controller, InputLimits, JOINTS, Joint, Measurement, PerJoint,
+    Reference,
+};
