@@ -1,1 +1,737 @@
-//! (being written)
+//! The simulated robot: three antagonistic pneumatic-muscle joints (paper eqs 1-11) with the
+//! non-idealities the paper lumps into d0: valve transport delay and pressure lag, pressure
+//! limits, hysteresis (a Prandtl–Ishlinskii operator on pressure), creep, FE–AA coupling, the
+//! patient's passive wrist (and optional spasticity), the external disturbance d_L and an IMU.
+//!
+//! Units: the public interface speaks deg, deg/s, bar and s; the state is integrated in SI
+//! (rad, rad/s, m, N, N·m). Coefficients and their sources: docs/plant.md.
+//!
+//! Per joint and muscle (a agonist, b antagonist), with contraction x and pressure P:
+//! F_total = F(P) − B(P)·ẋ − K(P)·x (eqs 2-4, tension only), x_a,b = x0 ± r·sin θ (hinge) or
+//! x0 ± r·θ (pulley) (eq 7), T = (F_a − F_b)·r·cos θ (hinge) or ·r (pulley) (eq 5), and
+//! J·θ̈ = T − m·g·l·sin θ + T_patient + T_coupling + T_stop (eq 8). The valves receive
+//! P_a = P0 + (u − d_L), P_b = P0 − (u − d_L) (eqs 1, 10: d_L enters in input units).
+
+use crate::joint::{JOINTS, Measurement, PerJoint};
+use rand_chacha::ChaCha8Rng;
+use rand_core::SeedableRng;
+use rand_distr::{Distribution, StandardNormal};
+use serde::{Deserialize, Serialize};
+
+const DEG: f64 = std::f64::consts::PI / 180.0;
+/// Longest valve transport delay the fixed delay line holds (steps).
+pub const MAX_DELAY_STEPS: usize = 256;
+/// Longest IMU latency the fixed sample line holds (steps).
+pub const MAX_IMU_LATENCY_STEPS: usize = 64;
+/// Number of play operators in the hysteresis model.
+pub const PLAYS: usize = 3;
+
+/// Three-element muscle model (eq 3) of one Festo DMSP-5-100N, linear in pressure.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct MuscleParams {
+    /// F0 (N).
+    pub f0_n: f64,
+    /// F1 (N/bar).
+    pub f1_n_per_bar: f64,
+    /// K0 (N/mm).
+    pub k0_n_per_mm: f64,
+    /// K1 (N/mm per bar).
+    pub k1_n_per_mm_bar: f64,
+    /// Damping while contracting, as a multiple of K(P): B = ratio·K(P) (s).
+    pub b_contract_ratio_s: f64,
+    /// Damping while relaxing relative to contracting (< 1: less damping when relaxing).
+    pub b_relax_factor: f64,
+    /// Pre-contraction x0 at θ = 0 (mm).
+    pub x0_mm: f64,
+}
+
+/// One joint: geometry, inertia, the patient's wrist and the nominal pressure.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct JointParams {
+    /// Pulley radius or half the hinge length r (m).
+    pub r_m: f64,
+    /// True for the pulley (PS), false for a hinge (FE, AA).
+    pub pulley: bool,
+    /// Moment of inertia J (kg·m²).
+    pub inertia_kg_m2: f64,
+    /// m·g·l (N·m).
+    pub mgl_nm: f64,
+    /// Nominal pressure P0 (bar).
+    pub p0_bar: f64,
+    /// Patient's passive wrist stiffness (N·m/rad).
+    pub patient_k_nm_per_rad: f64,
+    /// Patient's passive wrist damping (N·m·s/rad).
+    pub patient_c_nms_per_rad: f64,
+    /// Spasticity: extra damping above the velocity threshold (N·m·s/rad), 0 = off.
+    pub spasticity_c_nms_per_rad: f64,
+    /// Spasticity velocity threshold (deg/s).
+    pub spasticity_threshold_deg_s: f64,
+    /// Mechanical end stops at ±this angle (deg).
+    pub stop_deg: f64,
+}
+
+/// Proportional valves and the pneumatic line (both muscles of every joint).
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ValveParams {
+    /// Transport delay (s), whole sampling periods.
+    pub delay_s: f64,
+    /// First-order pressure time constant (s); 0 = instantaneous.
+    pub tau_s: f64,
+    /// Working range of the valves (bar).
+    pub p_min_bar: f64,
+    /// Working range of the valves (bar).
+    pub p_max_bar: f64,
+}
+
+/// Prandtl–Ishlinskii hysteresis on each muscle's pressure: P_eff = γ0·P + Σ γi·play_ri(P).
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct HysteresisParams {
+    /// Weight of the linear (hysteresis-free) part γ0; γ0 + Σγi = 1.
+    pub linear_weight: f64,
+    /// Play weights γi.
+    pub play_weights: [f64; PLAYS],
+    /// Play half-widths ri (bar).
+    pub play_half_width_bar: [f64; PLAYS],
+}
+
+/// Slow creep and drift of the contractile force: F(P)·(1 − amp·(1 − e^(−t/τ))).
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CreepParams {
+    /// Relative force loss reached after long operation.
+    pub amplitude: f64,
+    /// Time constant (s).
+    pub tau_s: f64,
+}
+
+/// The inertial measurement unit on the hand.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ImuParams {
+    /// Update period (s); between updates the last sample is held.
+    pub period_s: f64,
+    /// Latency from motion to the sample being available (s).
+    pub latency_s: f64,
+    /// Angle resolution (deg); 0 = none.
+    pub angle_quantum_deg: f64,
+    /// Angle noise standard deviation (deg).
+    pub angle_noise_deg: f64,
+    /// Rate resolution (deg/s); 0 = none.
+    pub rate_quantum_deg_s: f64,
+    /// Rate noise standard deviation (deg/s).
+    pub rate_noise_deg_s: f64,
+}
+
+/// Everything that defines the simulated robot.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PlantParams {
+    /// Muscle coefficients (all six muscles alike).
+    pub muscle: MuscleParams,
+    /// FE, AA, PS.
+    pub joints: PerJoint<JointParams>,
+    /// Valves and lines.
+    pub valve: ValveParams,
+    /// Pressure hysteresis; `None` = none.
+    pub hysteresis: Option<HysteresisParams>,
+    /// Creep; `None` = none.
+    pub creep: Option<CreepParams>,
+    /// FE–AA coupling: each of the two receives this fraction of the other's muscle torque.
+    pub coupling_fe_aa: f64,
+    /// The IMU.
+    pub imu: ImuParams,
+    /// Sampling period of the loop (s).
+    pub dt_s: f64,
+    /// Integration sub-steps per sampling period.
+    pub substeps: u32,
+}
+
+/// Named plant presets.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Preset {
+    /// The muscle model alone: no delay, lag, hysteresis, creep, coupling, patient or sensor
+    /// error.
+    Ideal,
+    /// The plausible Festo DMSP-5 wrist with every non-ideality at its nominal size.
+    Nominal,
+}
+
+impl Preset {
+    /// The preset's name.
+    pub fn name(self) -> &'static str {
+        match self {
+            Preset::Ideal => "ideal",
+            Preset::Nominal => "nominal",
+        }
+    }
+
+    /// Parse `ideal` or `nominal`.
+    pub fn parse(s: &str) -> Option<Self> {
+        match s {
+            "ideal" => Some(Preset::Ideal),
+            "nominal" => Some(Preset::Nominal),
+            _ => None,
+        }
+    }
+
+    /// The preset's parameters.
+    pub fn params(self) -> PlantParams {
+        match self {
+            Preset::Ideal => PlantParams::ideal(),
+            Preset::Nominal => PlantParams::nominal(),
+        }
+    }
+}
+
+impl PlantParams {
+    /// The nominal wrist (docs/plant.md gives the source of every number).
+    pub fn nominal() -> Self {
+        let hinge = |p0_bar| JointParams {
+            r_m: 0.02,
+            pulley: false,
+            inertia_kg_m2: 3.0e-3,
+            mgl_nm: 0.3,
+            p0_bar,
+            patient_k_nm_per_rad: 0.5,
+            patient_c_nms_per_rad: 0.02,
+            spasticity_c_nms_per_rad: 0.0,
+            spasticity_threshold_deg_s: 30.0,
+            stop_deg: 45.0,
+        };
+        let ps = JointParams {
+            pulley: true,
+            inertia_kg_m2: 1.5e-3,
+            mgl_nm: 0.0,
+            stop_deg: 60.0,
+            ..hinge(3.0)
+        };
+        PlantParams {
+            muscle: MuscleParams {
+                f0_n: 0.0,
+                f1_n_per_bar: 23.3,
+                k0_n_per_mm: 1.0,
+                k1_n_per_mm_bar: 1.0,
+                b_contract_ratio_s: 0.12,
+                b_relax_factor: 0.55,
+                x0_mm: 8.0,
+            },
+            joints: [hinge(2.4), hinge(3.0), ps],
+            valve: ValveParams {
+                delay_s: 0.020,
+                tau_s: 0.040,
+                p_min_bar: 0.0,
+                p_max_bar: 6.0,
+            },
+            hysteresis: Some(HysteresisParams {
+                linear_weight: 0.4,
+                play_weights: [0.2, 0.2, 0.2],
+                play_half_width_bar: [0.15, 0.3, 0.45],
+            }),
+            creep: Some(CreepParams {
+                amplitude: 0.03,
+                tau_s: 30.0,
+            }),
+            coupling_fe_aa: 0.07,
+            imu: ImuParams {
+                period_s: 0.002,
+                latency_s: 0.002,
+                angle_quantum_deg: 0.1,
+                angle_noise_deg: 0.03,
+                rate_quantum_deg_s: 0.1,
+                rate_noise_deg_s: 0.2,
+            },
+            dt_s: 0.001,
+            substeps: 4,
+        }
+    }
+
+    /// The muscle model alone, with a perfect sensor sampled every period.
+    pub fn ideal() -> Self {
+        let mut p = Self::nominal();
+        for j in &mut p.joints {
+            j.patient_k_nm_per_rad = 0.0;
+            j.patient_c_nms_per_rad = 0.0;
+        }
+        p.valve.delay_s = 0.0;
+        p.valve.tau_s = 0.0;
+        p.hysteresis = None;
+        p.creep = None;
+        p.coupling_fe_aa = 0.0;
+        p.imu = ImuParams {
+            period_s: p.dt_s,
+            latency_s: 0.0,
+            angle_quantum_deg: 0.0,
+            angle_noise_deg: 0.0,
+            rate_quantum_deg_s: 0.0,
+            rate_noise_deg_s: 0.0,
+        };
+        p
+    }
+
+    /// ρ1 of eq 9 at θ = 0, θ̇ = 0 (N·m/bar): the torque per bar of ΔP.
+    pub fn rho1_nm_per_bar(&self, j: usize) -> f64 {
+        let m = &self.muscle;
+        let r = self.joints[j].r_m;
+        2.0 * r * (m.f1_n_per_bar - m.k1_n_per_mm_bar * 1e3 * m.x0_mm * 1e-3)
+    }
+
+    /// The nominal input gain M* = ρ1/J per joint (deg/s² per bar), the calibration a
+    /// controller uses (paper eq 11).
+    pub fn m_star_deg_s2_per_bar(&self) -> PerJoint<f64> {
+        std::array::from_fn(|j| self.rho1_nm_per_bar(j) / self.joints[j].inertia_kg_m2 / DEG)
+    }
+
+    /// Nominal pressures P0 (bar).
+    pub fn p0_bar(&self) -> PerJoint<f64> {
+        self.joints.map(|j| j.p0_bar)
+    }
+
+    /// Check the parameters for physical sense; the message names the field.
+    pub fn validate(&self) -> Result<(), String> {
+        let pos = |v: f64, name: &str| {
+            if v.is_finite() && v > 0.0 {
+                Ok(())
+            } else {
+                Err(format!("plant: {name} must be finite and > 0, got {v}"))
+            }
+        };
+        let nonneg = |v: f64, name: &str| {
+            if v.is_finite() && v >= 0.0 {
+                Ok(())
+            } else {
+                Err(format!("plant: {name} must be finite and >= 0, got {v}"))
+            }
+        };
+        pos(self.dt_s, "dt_s")?;
+        if self.substeps == 0 {
+            return Err("plant: substeps must be >= 1".into());
+        }
+        pos(self.muscle.f1_n_per_bar, "muscle.f1_n_per_bar")?;
+        nonneg(self.muscle.k1_n_per_mm_bar, "muscle.k1_n_per_mm_bar")?;
+        nonneg(self.muscle.b_contract_ratio_s, "muscle.b_contract_ratio_s")?;
+        for j in &self.joints {
+            pos(j.r_m, "joints.r_m")?;
+            pos(j.inertia_kg_m2, "joints.inertia_kg_m2")?;
+            nonneg(j.p0_bar, "joints.p0_bar")?;
+            pos(j.stop_deg, "joints.stop_deg")?;
+        }
+        nonneg(self.valve.delay_s, "valve.delay_s")?;
+        nonneg(self.valve.tau_s, "valve.tau_s")?;
+        if (self.valve.delay_s / self.dt_s).round() as usize >= MAX_DELAY_STEPS {
+            return Err(format!(
+                "plant: valve.delay_s must be < {} periods",
+                MAX_DELAY_STEPS
+            ));
+        }
+        if (self.imu.latency_s / self.dt_s).round() as usize >= MAX_IMU_LATENCY_STEPS {
+            return Err(format!(
+                "plant: imu.latency_s must be < {} periods",
+                MAX_IMU_LATENCY_STEPS
+            ));
+        }
+        pos(self.imu.period_s, "imu.period_s")?;
+        if self.valve.p_max_bar <= self.valve.p_min_bar {
+            return Err("plant: valve.p_max_bar must exceed valve.p_min_bar".into());
+        }
+        Ok(())
+    }
+}
+
+/// The true mechanical state of one joint.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct JointState {
+    /// θ (deg).
+    pub theta_deg: f64,
+    /// θ̇ (deg/s).
+    pub omega_deg_s: f64,
+    /// Agonist muscle pressure (bar).
+    pub pa_bar: f64,
+    /// Antagonist muscle pressure (bar).
+    pub pb_bar: f64,
+}
+
+#[derive(Clone, Copy, Debug, Default)]
+struct Hysteresis {
+    plays: [f64; PLAYS],
+}
+
+impl Hysteresis {
+    fn new(p: f64) -> Self {
+        Self { plays: [p; PLAYS] }
+    }
+
+    fn apply(&mut self, hp: &HysteresisParams, p: f64) -> f64 {
+        let mut out = hp.linear_weight * p;
+        for i in 0..PLAYS {
+            let r = hp.play_half_width_bar[i];
+            let y = &mut self.plays[i];
+            *y = y.clamp(p - r, p + r);
+            out += hp.play_weights[i] * *y;
+        }
+        out
+    }
+}
+
+/// The simulated robot. Deterministic for a given seed; `step` does not allocate.
+#[derive(Clone, Debug)]
+pub struct Plant {
+    p: PlantParams,
+    /// θ (rad), ω (rad/s) per joint.
+    theta: PerJoint<f64>,
+    omega: PerJoint<f64>,
+    /// Actual muscle pressures (bar).
+    pa: PerJoint<f64>,
+    pb: PerJoint<f64>,
+    hyst_a: PerJoint<Hysteresis>,
+    hyst_b: PerJoint<Hysteresis>,
+    /// Valve delay line of commanded ΔP (bar), a ring.
+    delay_line: [PerJoint<f64>; MAX_DELAY_STEPS],
+    delay_steps: usize,
+    /// True states of the last periods, for IMU latency, a ring.
+    imu_line: [(PerJoint<f64>, PerJoint<f64>); MAX_IMU_LATENCY_STEPS],
+    imu_latency_steps: usize,
+    imu_every: u64,
+    measurement: Measurement,
+    vented: bool,
+    step: u64,
+    rng: ChaCha8Rng,
+}
+
+impl Plant {
+    /// A robot at rest at θ = 0 with both muscles at P0.
+    pub fn new(p: PlantParams, seed: u64) -> Self {
+        let p0 = p.p0_bar();
+        let delay_steps = (p.valve.delay_s / p.dt_s).round() as usize;
+        let imu_latency_steps = (p.imu.latency_s / p.dt_s).round() as usize;
+        let imu_every = ((p.imu.period_s / p.dt_s).round() as u64).max(1);
+        let mut plant = Plant {
+            p,
+            theta: [0.0; JOINTS],
+            omega: [0.0; JOINTS],
+            pa: p0,
+            pb: p0,
+            hyst_a: p0.map(Hysteresis::new),
+            hyst_b: p0.map(Hysteresis::new),
+            delay_line: [[0.0; JOINTS]; MAX_DELAY_STEPS],
+            delay_steps: delay_steps.min(MAX_DELAY_STEPS - 1),
+            imu_line: [([0.0; JOINTS], [0.0; JOINTS]); MAX_IMU_LATENCY_STEPS],
+            imu_latency_steps: imu_latency_steps.min(MAX_IMU_LATENCY_STEPS - 1),
+            imu_every,
+            measurement: Measurement::default(),
+            vented: false,
+            step: 0,
+            rng: ChaCha8Rng::seed_from_u64(seed),
+        };
+        plant.sample_imu();
+        plant
+    }
+
+    /// The parameters this plant was built with.
+    pub fn params(&self) -> &PlantParams {
+        &self.p
+    }
+
+    /// Time since start (s).
+    pub fn time_s(&self) -> f64 {
+        self.step as f64 * self.p.dt_s
+    }
+
+    /// The latest IMU output (what a controller sees).
+    pub fn measure(&self) -> Measurement {
+        self.measurement
+    }
+
+    /// The true state of joint `j`.
+    pub fn joint_state(&self, j: usize) -> JointState {
+        JointState {
+            theta_deg: self.theta[j] / DEG,
+            omega_deg_s: self.omega[j] / DEG,
+            pa_bar: self.pa[j],
+            pb_bar: self.pb[j],
+        }
+    }
+
+    /// The true joint angles (deg).
+    pub fn theta_deg(&self) -> PerJoint<f64> {
+        self.theta.map(|t| t / DEG)
+    }
+
+    /// Go to the safe state: every valve vents, whatever is commanded later.
+    pub fn vent(&mut self) {
+        self.vented = true;
+    }
+
+    /// True once [`Plant::vent`] was called.
+    pub fn is_vented(&self) -> bool {
+        self.vented
+    }
+
+    /// Advance one sampling period with the command `dp_bar` (ΔP per joint) and the external
+    /// disturbance `d_l_bar` (input units, eq 10), then sample the IMU.
+    pub fn step(&mut self, dp_bar: &PerJoint<f64>, d_l_bar: &PerJoint<f64>) {
+        let p = self.p;
+        // Valve command through the transport delay.
+        let slot = (self.step as usize) % MAX_DELAY_STEPS;
+        self.delay_line[slot] = std::array::from_fn(|j| {
+            let u = dp_bar[j] - d_l_bar[j];
+            if u.is_finite() { u } else { 0.0 }
+        });
+        let delayed =
+            self.delay_line[(slot + MAX_DELAY_STEPS - self.delay_steps) % MAX_DELAY_STEPS];
+        let lag = if p.valve.tau_s > 0.0 {
+            1.0 - (-p.dt_s / p.valve.tau_s).exp()
+        } else {
+            1.0
+        };
+        for j in 0..JOINTS {
+            let (ca, cb) = if self.vented {
+                (p.valve.p_min_bar, p.valve.p_min_bar)
+            } else {
+                let p0 = p.joints[j].p0_bar;
+                (p0 + delayed[j], p0 - delayed[j])
+            };
+            let (lo, hi) = (p.valve.p_min_bar, p.valve.p_max_bar);
+            self.pa[j] += lag * (ca.clamp(lo, hi) - self.pa[j]);
+            self.pb[j] += lag * (cb.clamp(lo, hi) - self.pb[j]);
+        }
+        // Effective pressures through the hysteresis operator, and creep.
+        let mut pe_a = self.pa;
+        let mut pe_b = self.pb;
+        if let Some(h) = &p.hysteresis {
+            for j in 0..JOINTS {
+                pe_a[j] = self.hyst_a[j].apply(h, self.pa[j]);
+                pe_b[j] = self.hyst_b[j].apply(h, self.pb[j]);
+            }
+        }
+        let t = self.time_s();
+        let creep = p
+            .creep
+            .map_or(1.0, |c| 1.0 - c.amplitude * (1.0 - (-t / c.tau_s).exp()));
+        // Mechanics, semi-implicit Euler on sub-steps.
+        let h = p.dt_s / p.substeps as f64;
+        for _ in 0..p.substeps {
+            let mut tm = [0.0; JOINTS];
+            for (j, tmj) in tm.iter_mut().enumerate() {
+                *tmj = self.muscle_torque(j, pe_a[j], pe_b[j], creep);
+            }
+            let c = p.coupling_fe_aa;
+            let coupled = [tm[0] + c * tm[1], tm[1] + c * tm[0], tm[2]];
+            for (j, &tq) in coupled.iter().enumerate() {
+                let jp = &p.joints[j];
+                let (th, om) = (self.theta[j], self.omega[j]);
+                let mut torque = tq - jp.mgl_nm * th.sin()
+                    - jp.patient_k_nm_per_rad * th
+                    - jp.patient_c_nms_per_rad * om;
+                let thr = jp.spasticity_threshold_deg_s * DEG;
+                if jp.spasticity_c_nms_per_rad > 0.0 && om.abs() > thr {
+                    torque -= jp.spasticity_c_nms_per_rad * (om.abs() - thr) * om.signum();
+                }
+                let stop = jp.stop_deg * DEG;
+                if th.abs() > stop {
+                    // Stiff, damped end stop.
+                    torque -= 50.0 * (th - stop * th.signum()) + 0.5 * om;
+                }
+                self.omega[j] += h * torque / jp.inertia_kg_m2;
+                self.theta[j] += h * self.omega[j];
+            }
+        }
+        self.step += 1;
+        self.sample_imu();
+    }
+
+    /// Net torque of joint `j`'s muscle pair (N·m) at effective pressures `pa`, `pb` (bar).
+    fn muscle_torque(&self, j: usize, pa: f64, pb: f64, creep: f64) -> f64 {
+        let m = &self.p.muscle;
+        let jp = &self.p.joints[j];
+        let (th, om) = (self.theta[j], self.omega[j]);
+        let (s, ds) = if jp.pulley {
+            (jp.r_m * th, jp.r_m * om)
+        } else {
+            (jp.r_m * th.sin(), jp.r_m * th.cos() * om)
+        };
+        let x0 = m.x0_mm * 1e-3;
+        let force = |p: f64, x: f64, xd: f64| {
+            let k = (m.k0_n_per_mm + m.k1_n_per_mm_bar * p) * 1e3; // N/m
+            let ratio = if xd > 0.0 {
+                m.b_contract_ratio_s
+            } else {
+                m.b_contract_ratio_s * m.b_relax_factor
+            };
+            let f = (m.f0_n + m.f1_n_per_bar * p) * creep - ratio * k * xd - k * x;
+            f.max(0.0) // a muscle only pulls
+        };
+        let fa = force(pa, x0 + s, ds);
+        let fb = force(pb, x0 - s, -ds);
+        let arm = if jp.pulley { jp.r_m } else { jp.r_m * th.cos() };
+        (fa - fb) * arm
+    }
+
+    fn sample_imu(&mut self) {
+        let slot = (self.step as usize) % MAX_IMU_LATENCY_STEPS;
+        self.imu_line[slot] = (self.theta, self.omega);
+        if !self.step.is_multiple_of(self.imu_every) {
+            return;
+        }
+        let (th, om) = self.imu_line
+            [(slot + MAX_IMU_LATENCY_STEPS - self.imu_latency_steps) % MAX_IMU_LATENCY_STEPS];
+        let imu = self.p.imu;
+        for j in 0..JOINTS {
+            let n1: f64 = StandardNormal.sample(&mut self.rng);
+            let n2: f64 = StandardNormal.sample(&mut self.rng);
+            self.measurement.theta_deg[j] =
+                quantise(th[j] / DEG + imu.angle_noise_deg * n1, imu.angle_quantum_deg);
+            self.measurement.omega_deg_s[j] =
+                quantise(om[j] / DEG + imu.rate_noise_deg_s * n2, imu.rate_quantum_deg_s);
+        }
+    }
+}
+
+#[inline]
+fn quantise(x: f64, q: f64) -> f64 {
+    if q > 0.0 { (x / q).round() * q } else { x }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn settle(p: &mut Plant, dp: PerJoint<f64>, seconds: f64) {
+        let n = (seconds / p.params().dt_s) as usize;
+        for _ in 0..n {
+            p.step(&dp, &[0.0; JOINTS]);
+        }
+    }
+
+    #[test]
+    fn nominal_coefficients_match_the_dmsp5_data_sheet() {
+        let m = PlantParams::nominal().muscle;
+        // 140 N theoretical force at 6 bar and no contraction.
+        assert!((m.f1_n_per_bar * 6.0 - 140.0).abs() < 1.0);
+        // Force falls to zero at 20 % contraction (20 mm of 100 mm) at 6 bar.
+        let k6 = m.k0_n_per_mm + m.k1_n_per_mm_bar * 6.0;
+        assert!((m.f1_n_per_bar * 6.0 - k6 * 20.0).abs() < 1.0);
+    }
+
+    #[test]
+    fn m_star_matches_the_small_signal_response_of_the_ideal_plant() {
+        // Apply a small ΔP from rest and compare the initial acceleration with M*.
+        // A short period so that muscle damping has not yet acted.
+        let params = PlantParams {
+            dt_s: 1e-4,
+            ..PlantParams::ideal()
+        };
+        let ms = params.m_star_deg_s2_per_bar();
+        let mut p = Plant::new(params, 1);
+        let dp = [0.01; JOINTS];
+        p.step(&dp, &[0.0; JOINTS]);
+        for (j, m) in ms.iter().enumerate() {
+            // After one period from rest: ω ≈ M*·u·dt (deg/s), to first order.
+            let omega = p.joint_state(j).omega_deg_s;
+            let expect = m * 0.01 * params.dt_s;
+            assert!(
+                (omega - expect).abs() < 0.02 * expect,
+                "joint {j}: ω = {omega}, M*·u·dt = {expect}"
+            );
+        }
+    }
+
+    #[test]
+    fn positive_dp_turns_the_joint_positive_and_settles_at_a_stiffness_equilibrium() {
+        let mut p = Plant::new(PlantParams::nominal(), 3);
+        settle(&mut p, [1.0, 1.0, 1.0], 3.0);
+        for j in 0..JOINTS {
+            let s = p.joint_state(j);
+            assert!(s.theta_deg > 3.0 && s.theta_deg < 40.0, "{j}: {s:?}");
+            assert!(s.omega_deg_s.abs() < 0.5, "settled: {s:?}");
+            assert!((s.pa_bar - (p.params().joints[j].p0_bar + 1.0)).abs() < 1e-6);
+        }
+    }
+
+    #[test]
+    fn valve_delay_holds_back_the_command() {
+        let params = PlantParams::nominal();
+        let delay = (params.valve.delay_s / params.dt_s).round() as usize;
+        let mut p = Plant::new(params, 3);
+        for _ in 0..delay {
+            p.step(&[1.0; JOINTS], &[0.0; JOINTS]);
+            assert_eq!(p.joint_state(0).pa_bar, params.joints[0].p0_bar);
+        }
+        p.step(&[1.0; JOINTS], &[0.0; JOINTS]);
+        assert!(p.joint_state(0).pa_bar > params.joints[0].p0_bar);
+    }
+
+    #[test]
+    fn pressures_stay_in_the_valve_range_and_vent_goes_to_the_minimum() {
+        let mut p = Plant::new(PlantParams::nominal(), 3);
+        settle(&mut p, [50.0, -50.0, f64::NAN], 0.5);
+        for j in 0..JOINTS {
+            let s = p.joint_state(j);
+            assert!((0.0..=6.0).contains(&s.pa_bar) && (0.0..=6.0).contains(&s.pb_bar));
+        }
+        p.vent();
+        settle(&mut p, [1.0; JOINTS], 1.0);
+        for j in 0..JOINTS {
+            assert!(p.joint_state(j).pa_bar < 0.01 && p.joint_state(j).pb_bar < 0.01);
+        }
+    }
+
+    #[test]
+    fn hysteresis_makes_the_static_angle_depend_on_the_direction_of_approach() {
+        let mut up = Plant::new(PlantParams::nominal(), 1);
+        settle(&mut up, [-1.0; JOINTS], 3.0);
+        settle(&mut up, [0.0; JOINTS], 3.0);
+        let mut down = Plant::new(PlantParams::nominal(), 1);
+        settle(&mut down, [1.0; JOINTS], 3.0);
+        settle(&mut down, [0.0; JOINTS], 3.0);
+        let gap = down.joint_state(0).theta_deg - up.joint_state(0).theta_deg;
+        assert!(gap > 0.5, "hysteresis gap {gap} deg");
+        let ideal_gap = {
+            let mut a = Plant::new(PlantParams::ideal(), 1);
+            settle(&mut a, [-1.0; JOINTS], 3.0);
+            settle(&mut a, [0.0; JOINTS], 3.0);
+            a.joint_state(0).theta_deg.abs()
+        };
+        assert!(ideal_gap < 1e-3);
+    }
+
+    #[test]
+    fn imu_quantises_to_a_tenth_of_a_degree() {
+        let mut p = Plant::new(PlantParams::nominal(), 9);
+        settle(&mut p, [0.7, -0.4, 0.2], 1.0);
+        for j in 0..JOINTS {
+            let th = p.measure().theta_deg[j];
+            assert!(((th * 10.0).round() - th * 10.0).abs() < 1e-9);
+            assert!((th - p.joint_state(j).theta_deg).abs() < 0.3);
+        }
+    }
+
+    #[test]
+    fn same_seed_same_run() {
+        let run = |seed| {
+            let mut p = Plant::new(PlantParams::nominal(), seed);
+            let mut out = Vec::new();
+            for k in 0..2000 {
+                let u = (k as f64 * 0.003).sin();
+                p.step(&[u, -u, 0.5 * u], &[0.1; JOINTS]);
+                out.push(p.measure().theta_deg);
+            }
+            out
+        };
+        assert_eq!(run(5), run(5));
+        assert_ne!(run(5), run(6));
+    }
+
+    #[test]
+    fn presets_validate() {
+        assert!(PlantParams::nominal().validate().is_ok());
+        assert!(PlantParams::ideal().validate().is_ok());
+        let mut p = PlantParams::nominal();
+        p.joints[1].inertia_kg_m2 = -1.0;
+        assert!(p.validate().unwrap_err().contains("inertia"));
+    }
+}
