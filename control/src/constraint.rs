@@ -25,7 +25,11 @@ pub struct ConstraintValue {
 /// (e^q − 1)/q, continuous at q = 0.
 #[inline]
 fn expm1_over(q: f64) -> f64 {
-    if q < 1e-8 { 1.0 + 0.5 * q } else { q.exp_m1() / q }
+    if q < 1e-8 {
+        1.0 + 0.5 * q
+    } else {
+        q.exp_m1() / q
+    }
 }
 
 /// F(x) = k·x̄²·(exp(x²/(x̄² − x²)) − 1), capped (see the module documentation).
@@ -76,10 +80,19 @@ mod tests {
 
     #[test]
     fn matches_the_printed_formula_inside_the_bound() {
-        for &(x, xm) in &[(0.5, 5.0), (-3.0, 5.0), (4.5, 5.0), (9.0, 10.0), (0.01, 0.2)] {
+        for &(x, xm) in &[
+            (0.5, 5.0),
+            (-3.0, 5.0),
+            (4.5, 5.0),
+            (9.0, 10.0),
+            (0.01, 0.2),
+        ] {
             let v = exp_term(0.3, x, xm);
             let d = direct(0.3, x, xm);
-            assert!((v.value - d).abs() <= 1e-12 * d.abs().max(1e-300), "{x} {xm}");
+            assert!(
+                (v.value - d).abs() <= 1e-12 * d.abs().max(1e-300),
+                "{x} {xm}"
+            );
             assert!(!v.at_bound);
         }
     }

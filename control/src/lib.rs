@@ -20,6 +20,9 @@
 //! Units: every public quantity names its unit (`theta_deg`, `dp_bar`, `t_s`). The plant works
 //! in SI internally and converts at its boundary.
 
+// Per-joint numerics index several parallel arrays by joint; indexed loops say that best.
+#![allow(clippy::needless_range_loop)]
+
 pub mod baseline;
 pub mod constraint;
 pub mod controllers;

@@ -45,8 +45,7 @@ impl SurfaceParams {
     /// The â that makes s continuous at |e1| = l (eq 35), given the other parameters.
     pub fn continuous_a_hat(&self) -> f64 {
         let l = self.l_deg;
-        (self.a * l.powf(self.alpha - 1.0) + self.b * l.powf(self.beta) - self.b_hat * l.tanh())
-            / l
+        (self.a * l.powf(self.alpha - 1.0) + self.b * l.powf(self.beta) - self.b_hat * l.tanh()) / l
     }
 
     /// The error part of s, σ(e1), so that s = e2 + σ(e1).
@@ -139,7 +138,9 @@ mod tests {
     #[test]
     fn derivative_matches_finite_differences_on_both_branches() {
         for p in [paper(), tuned_like()] {
-            for &e1 in &[-3.0, -1.0, -0.5, -0.19, -0.05, 0.0, 0.03, 0.15, 0.21, 0.7, 2.5, 9.0] {
+            for &e1 in &[
+                -3.0, -1.0, -0.5, -0.19, -0.05, 0.0, 0.03, 0.15, 0.21, 0.7, 2.5, 9.0,
+            ] {
                 let h = 1e-6;
                 let fd = (p.sigma(e1 + h) - p.sigma(e1 - h)) / (2.0 * h);
                 let an = p.dsigma_de1(e1);
@@ -156,8 +157,8 @@ mod tests {
         // The paper's sig^(α−2)(e1) is odd; the true derivative is even.
         let p = tuned_like();
         let e1 = -1.0;
-        let printed = p.a * (p.alpha - 1.0) * sig(e1, p.alpha - 2.0)
-            + p.b * p.beta * sig(e1, p.beta - 1.0);
+        let printed =
+            p.a * (p.alpha - 1.0) * sig(e1, p.alpha - 2.0) + p.b * p.beta * sig(e1, p.beta - 1.0);
         assert!(printed < 0.0 && p.dsigma_de1(e1) > 0.0);
     }
 

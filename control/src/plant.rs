@@ -524,7 +524,8 @@ impl Plant {
             for (j, &tq) in coupled.iter().enumerate() {
                 let jp = &p.joints[j];
                 let (th, om) = (self.theta[j], self.omega[j]);
-                let mut torque = tq - jp.mgl_nm * th.sin()
+                let mut torque = tq
+                    - jp.mgl_nm * th.sin()
                     - jp.patient_k_nm_per_rad * th
                     - jp.patient_c_nms_per_rad * om;
                 let thr = jp.spasticity_threshold_deg_s * DEG;
@@ -583,10 +584,14 @@ impl Plant {
         for j in 0..JOINTS {
             let n1: f64 = StandardNormal.sample(&mut self.rng);
             let n2: f64 = StandardNormal.sample(&mut self.rng);
-            self.measurement.theta_deg[j] =
-                quantise(th[j] / DEG + imu.angle_noise_deg * n1, imu.angle_quantum_deg);
-            self.measurement.omega_deg_s[j] =
-                quantise(om[j] / DEG + imu.rate_noise_deg_s * n2, imu.rate_quantum_deg_s);
+            self.measurement.theta_deg[j] = quantise(
+                th[j] / DEG + imu.angle_noise_deg * n1,
+                imu.angle_quantum_deg,
+            );
+            self.measurement.omega_deg_s[j] = quantise(
+                om[j] / DEG + imu.rate_noise_deg_s * n2,
+                imu.rate_quantum_deg_s,
+            );
         }
     }
 }
