@@ -10,6 +10,8 @@
 //! - [`dlfnn`]: the double-loop fuzzy neural network disturbance estimator (eqs 14-26, 44).
 //! - [`ntsmc`]: the switching non-singular terminal sliding surface and control law (eqs 31-33).
 //! - [`constraint`]: the exponential constraint terms (eqs 27-30).
+//! - [`dlfnn_ntsmc`]: the paper's controller: DLFNN estimate + switching NTSMC + constraint
+//!   terms + saturation.
 //! - [`baseline`]: RBFNN-SMC, DO-ISMC and PID.
 //! - [`controllers`]: every controller by name, its parameters (TOML/JSON) and presets.
 //! - [`trajectory`]: desired trajectories with analytic derivatives, disturbance profiles d_L.
@@ -27,6 +29,7 @@ pub mod baseline;
 pub mod constraint;
 pub mod controllers;
 pub mod dlfnn;
+pub mod dlfnn_ntsmc;
 pub mod gains;
 pub mod joint;
 pub mod metrics;

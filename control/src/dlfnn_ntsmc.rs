@@ -1,0 +1,208 @@
+//! The paper's controller: the DLFNN disturbance estimate (eqs 14-26, 44), the switching NTSMC
+//! law (eqs 31-33, derivative erratum fixed) and the exponential constraint terms (eqs 27-30),
+//! per joint, with input saturation.
+//!
+//! u = (1/M*)·[−D̂ + θ̈d − σ′(e1)·e2 − k1·sig^(α−1)(s) − k2·sig^β(s) − k3·tanh(s) − s·(F_p + F_v)]
+//! with D̂ = M*·Y4 (the network estimates the disturbance in input units, bar).
+
+use crate::constraint::exp_term;
+use crate::dlfnn::{Dlfnn, DlfnnParams, MF, OuterLoop, paper_centres};
+use crate::joint::{Command, Controller, JOINTS, LoopSetup, Measurement, PerJoint, Reference};
+use crate::ntsmc::{ReachingGains, SurfaceParams};
+use serde::{Deserialize, Serialize};
+
+/// All parameters of DLFNN-NTSMC.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct DlfnnNtsmcParams {
+    /// The sliding surface (shared by the joints).
+    pub surface: SurfaceParams,
+    /// k1 per joint.
+    pub k1: PerJoint<f64>,
+    /// k2 per joint.
+    pub k2: PerJoint<f64>,
+    /// k3 per joint.
+    pub k3: PerJoint<f64>,
+    /// k_p of the angle constraint term F_p (eq 27).
+    pub kp: f64,
+    /// k_v of the rate constraint term F_v (eq 28).
+    pub kv: f64,
+    /// The network.
+    pub dlfnn: DlfnnParams,
+    /// Angle membership centres per joint (deg).
+    pub centres_theta_deg: PerJoint<[f64; MF]>,
+    /// Rate membership centres per joint (deg/s).
+    pub centres_omega_deg_s: PerJoint<[f64; MF]>,
+}
+
+impl DlfnnNtsmcParams {
+    /// The paper's Group 1 parameters, in the paper's (unknown) plant units. Where the paper
+    /// gives two diagonal values, FE takes the first and AA the second; PS takes AA's.
+    pub fn paper() -> Self {
+        DlfnnNtsmcParams {
+            surface: SurfaceParams {
+                a: 1e-3,
+                b: 1e-3,
+                a_hat: 1.975e-3,
+                b_hat: 1e-3,
+                alpha: 1.5,
+                beta: 1.2,
+                l_deg: 0.2,
+            },
+            k1: [2.8e-2, 1e-2, 1e-2],
+            k2: [1e-3; JOINTS],
+            k3: [1e-2; JOINTS],
+            kp: 1e-2,
+            kv: 1e-2,
+            dlfnn: DlfnnParams {
+                outer_loop: OuterLoop::Multiplicative,
+                width_theta_deg: 10.0,
+                width_omega_deg_s: 10.0,
+                eta_f: 0.1,
+                eta_r1: 0.5,
+                eta_r2: 0.5,
+                eta_w: 1.0,
+                w_init: 0.1,
+                feedback_init: 0.1,
+                y4_init_bar: 0.0,
+                leak_per_s: 0.0,
+            },
+            centres_theta_deg: [paper_centres(20.0); JOINTS],
+            centres_omega_deg_s: [paper_centres(15.0), paper_centres(20.0), paper_centres(20.0)],
+        }
+    }
+
+    /// Check every parameter; the message names the field.
+    pub fn validate(&self) -> Result<(), String> {
+        let s = &self.surface;
+        let pos = |v: f64, name: &str| {
+            if v.is_finite() && v > 0.0 {
+                Ok(())
+            } else {
+                Err(format!("dlfnn-ntsmc: {name} must be finite and > 0, got {v}"))
+            }
+        };
+        let nonneg = |v: f64, name: &str| {
+            if v.is_finite() && v >= 0.0 {
+                Ok(())
+            } else {
+                Err(format!("dlfnn-ntsmc: {name} must be finite and >= 0, got {v}"))
+            }
+        };
+        if !(s.alpha > 1.0 && s.alpha < 2.0) {
+            return Err(format!(
+                "dlfnn-ntsmc: surface.alpha must be in (1, 2), got {}",
+                s.alpha
+            ));
+        }
+        if !(s.beta.is_finite() && s.beta > 1.0) {
+            return Err(format!(
+                "dlfnn-ntsmc: surface.beta must be > 1, got {}",
+                s.beta
+            ));
+        }
+        pos(s.a, "surface.a")?;
+        pos(s.b, "surface.b")?;
+        pos(s.a_hat, "surface.a_hat")?;
+        pos(s.b_hat, "surface.b_hat")?;
+        pos(s.l_deg, "surface.l_deg")?;
+        for j in 0..JOINTS {
+            pos(self.k1[j], "k1")?;
+            pos(self.k2[j], "k2")?;
+            pos(self.k3[j], "k3")?;
+        }
+        nonneg(self.kp, "kp")?;
+        nonneg(self.kv, "kv")?;
+        let d = &self.dlfnn;
+        pos(d.width_theta_deg, "dlfnn.width_theta_deg")?;
+        pos(d.width_omega_deg_s, "dlfnn.width_omega_deg_s")?;
+        nonneg(d.eta_f, "dlfnn.eta_f")?;
+        nonneg(d.eta_r1, "dlfnn.eta_r1")?;
+        nonneg(d.eta_r2, "dlfnn.eta_r2")?;
+        nonneg(d.eta_w, "dlfnn.eta_w")?;
+        nonneg(d.leak_per_s, "dlfnn.leak_per_s")?;
+        for (v, name) in [
+            (d.w_init, "dlfnn.w_init"),
+            (d.feedback_init, "dlfnn.feedback_init"),
+            (d.y4_init_bar, "dlfnn.y4_init_bar"),
+        ] {
+            if !v.is_finite() {
+                return Err(format!("dlfnn-ntsmc: {name} must be finite, got {v}"));
+            }
+        }
+        let all_finite = self
+            .centres_theta_deg
+            .iter()
+            .chain(&self.centres_omega_deg_s)
+            .flatten()
+            .all(|c| c.is_finite());
+        if !all_finite {
+            return Err("dlfnn-ntsmc: centres must be finite".into());
+        }
+        Ok(())
+    }
+}
+
+/// The DLFNN-NTSMC controller for the three joints.
+#[derive(Clone, Debug)]
+pub struct DlfnnNtsmc {
+    p: DlfnnNtsmcParams,
+    setup: LoopSetup,
+    nets: [Dlfnn; JOINTS],
+}
+
+impl DlfnnNtsmc {
+    /// A controller with fresh networks.
+    pub fn new(p: DlfnnNtsmcParams, setup: LoopSetup) -> Self {
+        let nets = std::array::from_fn(|j| {
+            Dlfnn::new(p.dlfnn, p.centres_theta_deg[j], p.centres_omega_deg_s[j])
+        });
+        DlfnnNtsmc { p, setup, nets }
+    }
+
+    /// The parameters.
+    pub fn params(&self) -> &DlfnnNtsmcParams {
+        &self.p
+    }
+}
+
+impl Controller for DlfnnNtsmc {
+    fn step(&mut self, y: &Measurement, r: &Reference) -> Command {
+        let mut out = Command::default();
+        let sp = &self.p.surface;
+        let b = &self.setup.bounds;
+        for j in 0..JOINTS {
+            let ms = self.setup.m_star_deg_s2_per_bar[j];
+            let e1 = y.theta_deg[j] - r.theta_deg[j];
+            let e2 = y.omega_deg_s[j] - r.omega_deg_s[j];
+            let y4 = self.nets[j].forward([y.theta_deg[j], y.omega_deg_s[j]]);
+            let s = sp.s(e1, e2);
+            let (xp, xv) = b.constrained(j, y, r);
+            let fp = exp_term(self.p.kp, xp, b.theta_max_deg[j]);
+            let fv = exp_term(self.p.kv, xv, b.theta_v_max_deg_s[j]);
+            let reach = ReachingGains {
+                k1: self.p.k1[j],
+                k2: self.p.k2[j],
+                k3: self.p.k3[j],
+            }
+            .term(s, sp.alpha, sp.beta);
+            let rhs = r.accel_deg_s2[j]
+                - sp.dsigma_de1(e1) * e2
+                - reach
+                - s * (fp.value + fv.value);
+            let u = -y4 + rhs / ms;
+            out.dp_bar[j] = self.setup.limits.clamp(j, u);
+            out.d_hat_deg_s2[j] = ms * y4;
+            out.s_deg_s[j] = s;
+            out.constraint_hit[j] = fp.at_bound || fv.at_bound;
+            self.nets[j].adapt(if s.is_finite() { s } else { 0.0 }, self.setup.dt_s);
+        }
+        out
+    }
+
+    fn reset(&mut self) {
+        for n in &mut self.nets {
+            n.reset();
+        }
+    }
+}
