@@ -222,7 +222,7 @@ impl PlantParams {
             },
             joints: [hinge(2.4), hinge(3.0), ps],
             valve: ValveParams {
-                delay_s: 0.020,
+                delay_s: 0.010,
                 tau_s: 0.040,
                 p_min_bar: 0.0,
                 p_max_bar: 6.0,

@@ -1,1 +1,170 @@
-//! (being written)
+//! The closed-loop runner: plant + controller + trajectory → full-rate trace + metrics.
+//!
+//! Period k (t = k·dt): the IMU sample y_k and the reference r(t_k) go to the controller, its
+//! command u_k is recorded with the tracking errors, then the plant advances one period under
+//! u_k and d_L(t_k). Errors and metrics use the measured angle (what the hardware would see),
+//! so simulated and real sessions are scored alike.
+
+use crate::joint::{Bounds, Controller, InputLimits, JOINTS, LoopSetup, PerJoint};
+#[cfg(any())]
+use crate::metrics::{JointMetrics, JointTrace, MetricsConfig, joint_metrics};
+use crate::plant::{Plant, PlantParams};
+use crate::trajectory::{Disturbance, Trajectory};
+
+/// One closed-loop experiment.
+#[derive(Clone, Debug)]
+pub struct SimConfig {
+    /// The simulated robot.
+    pub plant: PlantParams,
+    /// The desired motion.
+    pub trajectory: Trajectory,
+    /// The external disturbance d_L.
+    pub disturbance: Disturbance,
+    /// Length (s).
+    pub duration_s: f64,
+    /// Seed of the plant's noise.
+    pub seed: u64,
+    /// Constraint bounds (controller terms and violation counting).
+    pub bounds: Bounds,
+}
+
+impl SimConfig {
+    /// The loop a controller for this experiment is built for.
+    pub fn loop_setup(&self) -> LoopSetup {
+        LoopSetup {
+            dt_s: self.plant.dt_s,
+            m_star_deg_s2_per_bar: self.plant.m_star_deg_s2_per_bar(),
+            limits: InputLimits::from_p0(
+                self.plant.p0_bar(),
+                self.plant.valve.p_min_bar,
+                self.plant.valve.p_max_bar,
+            ),
+            bounds: self.bounds,
+        }
+    }
+
+    /// Number of control periods.
+    pub fn steps(&self) -> usize {
+        (self.duration_s / self.plant.dt_s).round() as usize
+    }
+
+    /// The metric settings for this experiment.
+    #[cfg(any())]
+    pub fn metrics_config(&self) -> MetricsConfig {
+        MetricsConfig::paper(
+            self.plant.dt_s,
+            self.disturbance.pulse_window_s(),
+            self.bounds,
+        )
+    }
+}
+
+/// The full-rate signals of one joint.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct JointSignals {
+    /// θd (deg).
+    pub theta_d_deg: Vec<f64>,
+    /// Measured θ (deg).
+    pub theta_deg: Vec<f64>,
+    /// Measured θ̇ (deg/s).
+    pub omega_deg_s: Vec<f64>,
+    /// e1 = θ − θd (deg).
+    pub e1_deg: Vec<f64>,
+    /// e2 = θ̇ − θ̇d (deg/s).
+    pub e2_deg_s: Vec<f64>,
+    /// u = ΔP (bar).
+    pub u_bar: Vec<f64>,
+    /// D̂ (deg/s²).
+    pub d_hat_deg_s2: Vec<f64>,
+}
+
+impl JointSignals {
+    fn with_capacity(n: usize) -> Self {
+        let v = || Vec::with_capacity(n);
+        JointSignals {
+            theta_d_deg: v(),
+            theta_deg: v(),
+            omega_deg_s: v(),
+            e1_deg: v(),
+            e2_deg_s: v(),
+            u_bar: v(),
+            d_hat_deg_s2: v(),
+        }
+    }
+}
+
+/// A whole run.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Trace {
+    /// Sampling period (s); sample k is at t = k·dt_s.
+    pub dt_s: f64,
+    /// Per joint, FE, AA, PS.
+    pub joints: PerJoint<JointSignals>,
+    /// Constraint-term hits reported by the controller (periods).
+    pub constraint_hits: usize,
+}
+
+impl Trace {
+    /// Number of samples.
+    pub fn len(&self) -> usize {
+        self.joints[0].e1_deg.len()
+    }
+
+    /// True when no sample was taken.
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+
+    /// The metrics of every joint.
+    #[cfg(any())]
+    pub fn metrics(&self, cfg: &MetricsConfig) -> PerJoint<JointMetrics> {
+        std::array::from_fn(|j| {
+            let s = &self.joints[j];
+            joint_metrics(
+                cfg,
+                &JointTrace {
+                    e1_deg: &s.e1_deg,
+                    e2_deg_s: &s.e2_deg_s,
+                    theta_deg: &s.theta_deg,
+                    omega_deg_s: &s.omega_deg_s,
+                    u_bar: &s.u_bar,
+                },
+            )
+        })
+    }
+}
+
+/// Run `controller` on the experiment and record every period.
+pub fn run(cfg: &SimConfig, controller: &mut impl Controller) -> Trace {
+    let n = cfg.steps();
+    let mut plant = Plant::new(cfg.plant, cfg.seed);
+    let mut joints: PerJoint<JointSignals> =
+        std::array::from_fn(|_| JointSignals::with_capacity(n));
+    let mut constraint_hits = 0;
+    let dt = cfg.plant.dt_s;
+    for k in 0..n {
+        let t = k as f64 * dt;
+        let y = plant.measure();
+        let r = cfg.trajectory.reference(t);
+        let c = controller.step(&y, &r);
+        if c.constraint_hit.iter().any(|&h| h) {
+            constraint_hits += 1;
+        }
+        for j in 0..JOINTS {
+            let s = &mut joints[j];
+            s.theta_d_deg.push(r.theta_deg[j]);
+            s.theta_deg.push(y.theta_deg[j]);
+            s.omega_deg_s.push(y.omega_deg_s[j]);
+            s.e1_deg.push(y.theta_deg[j] - r.theta_deg[j]);
+            s.e2_deg_s.push(y.omega_deg_s[j] - r.omega_deg_s[j]);
+            s.u_bar.push(c.dp_bar[j]);
+            s.d_hat_deg_s2.push(c.d_hat_deg_s2[j]);
+        }
+        plant.step(&c.dp_bar, &cfg.disturbance.d_l_bar(t));
+    }
+    Trace {
+        dt_s: dt,
+        joints,
+        constraint_hits,
+    }
+}
