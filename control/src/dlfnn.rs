@@ -23,7 +23,7 @@
 //! ṡ = D − D̂ − …): ŵ̇ = η4·s·φ, ŵ̇_f = η1·s·(∂φ/∂w_f)ᵀŵ, ŵ̇_r1 = η2·s·(∂φ/∂w_r1)ᵀŵ,
 //! ŵ̇_r2 = η3·s·(∂φ/∂w_r2)ᵀŵ, with an optional σ-modification leak on ŵ.
 
-use nalgebra::SVector;
+use nalgebra::{SMatrix, SVector};
 use serde::{Deserialize, Serialize};
 
 /// Membership functions per input.
@@ -75,7 +75,8 @@ pub struct Dlfnn {
     p: DlfnnParams,
     centres: [[f64; MF]; 2],
     widths: [f64; 2],
-    w: SVector<f64, RULES>,
+    /// Output weights as a matrix: W[(k, j)] = w_n with n = 11k + j, so Y4 = μ1ᵀ·W·μ2.
+    w: SMatrix<f64, MF, MF>,
     wf: [f64; 2],
     wr: [[f64; MF]; 2],
     mu_prev: [[f64; MF]; 2],
@@ -83,8 +84,10 @@ pub struct Dlfnn {
     // The last forward pass, for the adaptation step.
     x: [f64; 2],
     z: [[f64; MF]; 2],
-    mu: [[f64; MF]; 2],
-    phi: SVector<f64, RULES>,
+    mu: [SVector<f64, MF>; 2],
+    /// A = W·μ2 (A_k = Σ_j w_kj μ_2j) of the last forward pass.
+    a: SVector<f64, MF>,
+    y4: f64,
 }
 
 /// Gradient of Y4 = ŵᵀφ with respect to the feedback weights.
@@ -98,20 +101,25 @@ pub struct FeedbackGradient {
 
 impl Dlfnn {
     /// A network with the given centres (angle, rate) and parameters.
-    pub fn new(p: DlfnnParams, centres_theta_deg: [f64; MF], centres_omega_deg_s: [f64; MF]) -> Self {
+    pub fn new(
+        p: DlfnnParams,
+        centres_theta_deg: [f64; MF],
+        centres_omega_deg_s: [f64; MF],
+    ) -> Self {
         let mut n = Dlfnn {
             p,
             centres: [centres_theta_deg, centres_omega_deg_s],
             widths: [p.width_theta_deg, p.width_omega_deg_s],
-            w: SVector::zeros(),
+            w: SMatrix::zeros(),
             wf: [0.0; 2],
             wr: [[0.0; MF]; 2],
             mu_prev: [[0.0; MF]; 2],
             y4_prev: 0.0,
             x: [0.0; 2],
             z: [[0.0; MF]; 2],
-            mu: [[0.0; MF]; 2],
-            phi: SVector::zeros(),
+            mu: [SVector::zeros(); 2],
+            a: SVector::zeros(),
+            y4: 0.0,
         };
         n.reset();
         n
@@ -126,8 +134,9 @@ impl Dlfnn {
         self.y4_prev = self.p.y4_init_bar;
         self.x = [0.0; 2];
         self.z = [[0.0; MF]; 2];
-        self.mu = [[0.0; MF]; 2];
-        self.phi.fill(0.0);
+        self.mu = [SVector::zeros(); 2];
+        self.a.fill(0.0);
+        self.y4 = 0.0;
     }
 
     /// Layer 1 output and its derivative with respect to w_f,m.
@@ -142,6 +151,10 @@ impl Dlfnn {
     /// Layers 1-4 for input X = [θ (deg), θ̇ (deg/s)]; returns Y4 (bar). Keeps the pass for
     /// [`Dlfnn::adapt`].
     pub fn forward(&mut self, x: [f64; 2]) -> f64 {
+        if !self.y4_prev.is_finite() {
+            // A numerical failure must not stick: learn again from the initial state.
+            self.reset();
+        }
         self.x = x;
         for m in 0..2 {
             let (y1, _) = self.layer1(x[m], self.wf[m]);
@@ -152,31 +165,21 @@ impl Dlfnn {
                 self.mu[m][k] = (-z * z / b2).exp();
             }
         }
-        for k in 0..MF {
-            for j in 0..MF {
-                self.phi[MF * k + j] = self.mu[0][k] * self.mu[1][j];
-            }
-        }
-        self.w.dot(&self.phi)
+        // Layers 3-4: Y4 = Σ_n w_n φ_n = Σ_k μ_1k Σ_j w_kj μ_2j = μ1ᵀ·(W·μ2).
+        self.a = self.w * self.mu[1];
+        self.y4 = self.mu[0].dot(&self.a);
+        self.y4
     }
 
-    /// The rule activations φ of the last forward pass.
-    pub fn phi(&self) -> &SVector<f64, RULES> {
-        &self.phi
+    /// The rule activations φ_n = μ_1k·μ_2j (n = 11k + j) of the last forward pass.
+    pub fn phi(&self) -> SVector<f64, RULES> {
+        SVector::from_fn(|n, _| self.mu[0][n / MF] * self.mu[1][n % MF])
     }
 
     /// Closed-form gradients of Y4 with respect to w_f, w_r1, w_r2 at the last forward pass.
     pub fn feedback_gradient(&self) -> FeedbackGradient {
-        let mut a = [0.0; MF]; // A_k = Σ_j w_kj μ_2j
-        let mut b = [0.0; MF]; // B_j = Σ_k w_kj μ_1k
-        for k in 0..MF {
-            for j in 0..MF {
-                let w = self.w[MF * k + j];
-                a[k] += w * self.mu[1][j];
-                b[j] += w * self.mu[0][k];
-            }
-        }
-        let sums = [a, b];
+        // A = W·μ2 (kept from the forward pass), B = Wᵀ·μ1.
+        let sums = [self.a, self.w.tr_mul(&self.mu[0])];
         let mut g = FeedbackGradient {
             wf: [0.0; 2],
             wr: [[0.0; MF]; 2],
@@ -196,34 +199,25 @@ impl Dlfnn {
     /// The adaptive laws for one period of `dt_s` with sliding variable `s` (deg/s), then
     /// store Y4(T) and μ(T) as the next period's memories. Call after [`Dlfnn::forward`].
     pub fn adapt(&mut self, s: f64, dt_s: f64) {
-        let y4 = self.w.dot(&self.phi);
-        let g = self.feedback_gradient();
-        let p = &self.p;
-        let leak = 1.0 - p.leak_per_s * dt_s;
-        let gain_w = dt_s * p.eta_w * s;
-        for n in 0..RULES {
-            self.w[n] = leak * self.w[n] + gain_w * self.phi[n];
-        }
-        for m in 0..2 {
-            self.wf[m] += dt_s * p.eta_f * s * g.wf[m];
-            let eta_r = if m == 0 { p.eta_r1 } else { p.eta_r2 };
-            for k in 0..MF {
-                self.wr[m][k] += dt_s * eta_r * s * g.wr[m][k];
+        let p = self.p;
+        if p.eta_f != 0.0 || p.eta_r1 != 0.0 || p.eta_r2 != 0.0 {
+            let g = self.feedback_gradient();
+            for m in 0..2 {
+                self.wf[m] += dt_s * p.eta_f * s * g.wf[m];
+                let eta_r = if m == 0 { p.eta_r1 } else { p.eta_r2 };
+                for k in 0..MF {
+                    self.wr[m][k] += dt_s * eta_r * s * g.wr[m][k];
+                }
             }
         }
-        self.mu_prev = self.mu;
-        self.y4_prev = y4;
-        if !self.is_finite() {
-            // A numerical failure must not stick: start learning again from the initial state.
-            self.reset();
+        // ŵ̇ = η4·s·φ − σ·ŵ: a rank-one update W += η4·s·dt·μ1·μ2ᵀ.
+        if p.leak_per_s != 0.0 {
+            self.w *= 1.0 - p.leak_per_s * dt_s;
         }
-    }
-
-    fn is_finite(&self) -> bool {
-        self.y4_prev.is_finite()
-            && self.w.iter().all(|v| v.is_finite())
-            && self.wf.iter().all(|v| v.is_finite())
-            && self.wr.iter().flatten().all(|v| v.is_finite())
+        self.w
+            .ger(dt_s * p.eta_w * s, &self.mu[0], &self.mu[1], 1.0);
+        self.mu_prev = [self.mu[0].into(), self.mu[1].into()];
+        self.y4_prev = self.y4;
     }
 
     /// Y4 for explicit feedback weights at the current memories (for gradient checks).
@@ -240,7 +234,7 @@ impl Dlfnn {
         let mut y = 0.0;
         for k in 0..MF {
             for j in 0..MF {
-                y += self.w[MF * k + j] * mu[0][k] * mu[1][j];
+                y += self.w[(k, j)] * mu[0][k] * mu[1][j];
             }
         }
         y
@@ -251,9 +245,9 @@ impl Dlfnn {
         (self.wf, self.wr)
     }
 
-    /// The current output weights.
-    pub fn weights(&self) -> &SVector<f64, RULES> {
-        &self.w
+    /// The current output weight of rule n = 11k + j.
+    pub fn weight(&self, n: usize) -> f64 {
+        self.w[(n / MF, n % MF)]
     }
 }
 
@@ -304,7 +298,9 @@ mod tests {
     fn paper_centres_match_the_paper() {
         assert_eq!(
             paper_centres(20.0),
-            [-20.0, -16.0, -12.0, -8.0, -4.0, 0.1, 4.0, 8.0, 12.0, 16.0, 20.0]
+            [
+                -20.0, -16.0, -12.0, -8.0, -4.0, 0.1, 4.0, 8.0, 12.0, 16.0, 20.0
+            ]
         );
         assert_eq!(paper_centres(15.0)[0], -15.0);
         assert_eq!(paper_centres(15.0)[4], -3.0);
@@ -316,6 +312,8 @@ mod tests {
         for k in [0, 3, 10] {
             for j in [0, 5, 10] {
                 assert_eq!(n.phi()[MF * k + j], n.mu[0][k] * n.mu[1][j]);
+                let direct: f64 = (0..RULES).map(|m| n.weight(m) * n.phi()[m]).sum();
+                assert!((direct - n.y4).abs() < 1e-12 * (1.0 + direct.abs()));
             }
         }
     }
@@ -334,7 +332,11 @@ mod tests {
                 up[m] += h;
                 dn[m] -= h;
                 let fd = (n.output_with(x, up, wr) - n.output_with(x, dn, wr)) / (2.0 * h);
-                assert!((fd - g.wf[m]).abs() < tol(fd), "{form:?} wf{m}: {fd} vs {}", g.wf[m]);
+                assert!(
+                    (fd - g.wf[m]).abs() < tol(fd),
+                    "{form:?} wf{m}: {fd} vs {}",
+                    g.wf[m]
+                );
                 for k in 0..MF {
                     let (mut up, mut dn) = (wr, wr);
                     up[m][k] += h;
@@ -356,7 +358,7 @@ mod tests {
     fn output_gradient_is_phi_and_forward_matches_output_with() {
         let n = warmed(OuterLoop::Additive);
         let (wf, wr) = n.feedback_weights();
-        let y = n.w.dot(&n.phi);
+        let y = n.y4;
         assert!((n.output_with([3.7, -2.2], wf, wr) - y).abs() < 1e-12);
     }
 

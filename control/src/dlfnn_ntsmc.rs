@@ -68,7 +68,11 @@ impl DlfnnNtsmcParams {
                 leak_per_s: 0.0,
             },
             centres_theta_deg: [paper_centres(20.0); JOINTS],
-            centres_omega_deg_s: [paper_centres(15.0), paper_centres(20.0), paper_centres(20.0)],
+            centres_omega_deg_s: [
+                paper_centres(15.0),
+                paper_centres(20.0),
+                paper_centres(20.0),
+            ],
         }
     }
 
@@ -79,14 +83,18 @@ impl DlfnnNtsmcParams {
             if v.is_finite() && v > 0.0 {
                 Ok(())
             } else {
-                Err(format!("dlfnn-ntsmc: {name} must be finite and > 0, got {v}"))
+                Err(format!(
+                    "dlfnn-ntsmc: {name} must be finite and > 0, got {v}"
+                ))
             }
         };
         let nonneg = |v: f64, name: &str| {
             if v.is_finite() && v >= 0.0 {
                 Ok(())
             } else {
-                Err(format!("dlfnn-ntsmc: {name} must be finite and >= 0, got {v}"))
+                Err(format!(
+                    "dlfnn-ntsmc: {name} must be finite and >= 0, got {v}"
+                ))
             }
         };
         if !(s.alpha > 1.0 && s.alpha < 2.0) {
@@ -176,7 +184,8 @@ impl Controller for DlfnnNtsmc {
             let e1 = y.theta_deg[j] - r.theta_deg[j];
             let e2 = y.omega_deg_s[j] - r.omega_deg_s[j];
             let y4 = self.nets[j].forward([y.theta_deg[j], y.omega_deg_s[j]]);
-            let s = sp.s(e1, e2);
+            let (sigma, slope) = sp.sigma_and_slope(e1);
+            let s = e2 + sigma;
             let (xp, xv) = b.constrained(j, y, r);
             let fp = exp_term(self.p.kp, xp, b.theta_max_deg[j]);
             let fv = exp_term(self.p.kv, xv, b.theta_v_max_deg_s[j]);
@@ -186,10 +195,7 @@ impl Controller for DlfnnNtsmc {
                 k3: self.p.k3[j],
             }
             .term(s, sp.alpha, sp.beta);
-            let rhs = r.accel_deg_s2[j]
-                - sp.dsigma_de1(e1) * e2
-                - reach
-                - s * (fp.value + fv.value);
+            let rhs = r.accel_deg_s2[j] - slope * e2 - reach - s * (fp.value + fv.value);
             let u = -y4 + rhs / ms;
             out.dp_bar[j] = self.setup.limits.clamp(j, u);
             out.d_hat_deg_s2[j] = ms * y4;

@@ -48,27 +48,37 @@ impl SurfaceParams {
         (self.a * l.powf(self.alpha - 1.0) + self.b * l.powf(self.beta) - self.b_hat * l.tanh()) / l
     }
 
-    /// The error part of s, σ(e1), so that s = e2 + σ(e1).
+    /// The error part of s, σ(e1), and its derivative dσ/de1 (the corrected one; multiply by
+    /// e2 for d/dt of σ), so that s = e2 + σ(e1). Two `powf` on the outer branch, none inside.
     #[inline]
-    pub fn sigma(&self, e1: f64) -> f64 {
-        if e1.abs() > self.l_deg {
-            self.a * sig(e1, self.alpha - 1.0) + self.b * sig(e1, self.beta)
+    pub fn sigma_and_slope(&self, e1: f64) -> (f64, f64) {
+        let x = e1.abs();
+        if x > self.l_deg {
+            // |e1|^(α−2) = |e1|^(α−1)/|e1|, |e1|^(β−1) = |e1|^β/|e1| (x > l > 0).
+            let pa = x.powf(self.alpha - 1.0);
+            let pb = x.powf(self.beta);
+            let sigma = e1.signum() * (self.a * pa + self.b * pb);
+            let slope = (self.a * (self.alpha - 1.0) * pa + self.b * self.beta * pb) / x;
+            (sigma, slope)
         } else {
-            self.a_hat * e1 + self.b_hat * e1.tanh()
+            let t = e1.tanh();
+            (
+                self.a_hat * e1 + self.b_hat * t,
+                self.a_hat + self.b_hat * (1.0 - t * t),
+            )
         }
     }
 
-    /// dσ/de1 (the corrected derivative; multiply by e2 for d/dt of σ).
+    /// σ(e1) alone.
+    #[inline]
+    pub fn sigma(&self, e1: f64) -> f64 {
+        self.sigma_and_slope(e1).0
+    }
+
+    /// dσ/de1 alone.
     #[inline]
     pub fn dsigma_de1(&self, e1: f64) -> f64 {
-        let x = e1.abs();
-        if x > self.l_deg {
-            self.a * (self.alpha - 1.0) * x.powf(self.alpha - 2.0)
-                + self.b * self.beta * x.powf(self.beta - 1.0)
-        } else {
-            let t = e1.tanh();
-            self.a_hat + self.b_hat * (1.0 - t * t)
-        }
+        self.sigma_and_slope(e1).1
     }
 
     /// The sliding variable s (deg/s).
@@ -94,7 +104,11 @@ impl ReachingGains {
     /// The reaching term k1·sig^(α−1)(s) + k2·sig^β(s) + k3·tanh(s) (to be subtracted).
     #[inline]
     pub fn term(&self, s: f64, alpha: f64, beta: f64) -> f64 {
-        self.k1 * sig(s, alpha - 1.0) + self.k2 * sig(s, beta) + self.k3 * s.tanh()
+        let x = s.abs();
+        if x == 0.0 {
+            return 0.0;
+        }
+        s.signum() * (self.k1 * x.powf(alpha - 1.0) + self.k2 * x.powf(beta)) + self.k3 * s.tanh()
     }
 }
 

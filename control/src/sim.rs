@@ -6,7 +6,6 @@
 //! so simulated and real sessions are scored alike.
 
 use crate::joint::{Bounds, Controller, InputLimits, JOINTS, LoopSetup, PerJoint};
-#[cfg(any())]
 use crate::metrics::{JointMetrics, JointTrace, MetricsConfig, joint_metrics};
 use crate::plant::{Plant, PlantParams};
 use crate::trajectory::{Disturbance, Trajectory};
@@ -49,7 +48,6 @@ impl SimConfig {
     }
 
     /// The metric settings for this experiment.
-    #[cfg(any())]
     pub fn metrics_config(&self) -> MetricsConfig {
         MetricsConfig::paper(
             self.plant.dt_s,
@@ -116,13 +114,13 @@ impl Trace {
     }
 
     /// The metrics of every joint.
-    #[cfg(any())]
     pub fn metrics(&self, cfg: &MetricsConfig) -> PerJoint<JointMetrics> {
         std::array::from_fn(|j| {
             let s = &self.joints[j];
             joint_metrics(
                 cfg,
                 &JointTrace {
+                    joint: crate::Joint::ALL[j],
                     e1_deg: &s.e1_deg,
                     e2_deg_s: &s.e2_deg_s,
                     theta_deg: &s.theta_deg,
