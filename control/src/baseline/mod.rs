@@ -20,6 +20,7 @@ pub mod do_ismc;
 pub mod pid;
 pub mod rbfnn_smc;
 
+pub use do_ismc::{DoIsmc, DoIsmcParams};
 pub use rbfnn_smc::{RbfnnSmc, RbfnnSmcParams};
 
 use crate::joint::{JOINTS, Joint, LoopSetup, Measurement, PerJoint, Reference};
