@@ -21,6 +21,7 @@ pub mod pid;
 pub mod rbfnn_smc;
 
 pub use do_ismc::{DoIsmc, DoIsmcParams};
+pub use pid::{Pid, PidParams};
 pub use rbfnn_smc::{RbfnnSmc, RbfnnSmcParams};
 
 use crate::joint::{JOINTS, Joint, LoopSetup, Measurement, PerJoint, Reference};
