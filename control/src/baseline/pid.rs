@@ -214,6 +214,16 @@ mod tests {
                 .iter()
                 .all(|u| u.is_finite() && u.abs() <= DP_MAX)
         );
+        let huge_ref = Reference {
+            theta_deg: [1e300; JOINTS],
+            ..Reference::default()
+        };
+        let cmd = c.step(&plant.measure(), &huge_ref);
+        assert!(
+            cmd.dp_bar
+                .iter()
+                .all(|u| u.is_finite() && u.abs() <= DP_MAX)
+        );
         assert!(c.integral_e1().iter().all(|i| i.is_finite()));
         let after = run(&mut c, &mut plant, 15.0, 5.0, |t| sine(t + 5.0, 10.0, 0.5));
         for e in after.max_e1_after {

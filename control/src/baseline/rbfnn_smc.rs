@@ -10,7 +10,9 @@
 //! ```
 //!
 //! Anti-windup: besides the σ-leakage, the s·h learning term is skipped in a sample where u is
-//! saturated and learning would push u further into saturation (s·u_raw < 0).
+//! saturated and learning would push u further into saturation (s·u_raw < 0), and each weight
+//! is clamped to |Ŵ_j| ≤ 2·dp_max (a box projection; normal operation uses a small fraction
+//! of it), so an absurd finite sample cannot leave the weights unrecoverable.
 //!
 //! Gains are per joint; the network geometry (δ, centre span) is shared. The centres lie on the
 //! diagonal of the box [−span_θ, span_θ] × [−span_θ̇, span_θ̇], evenly spaced, as in Liu's
@@ -199,9 +201,10 @@ impl Controller for RbfnnSmc {
             // σ-modified weight law, learning frozen while it would deepen saturation.
             let learn = if saturated && s * u_raw < 0.0 { 0.0 } else { s };
             let g = p.gamma[j] * self.setup.dt_s;
+            let w_max = 2.0 * self.setup.limits.dp_max_bar[j];
             let mut next = w;
             for (wk, hk) in next.iter_mut().zip(&h) {
-                *wk += g * (learn * hk - p.a_d[j] * *wk);
+                *wk = (*wk + g * (learn * hk - p.a_d[j] * *wk)).clamp(-w_max, w_max);
             }
             if next.iter().all(|x| x.is_finite()) {
                 self.weights[j] = next;
@@ -337,6 +340,16 @@ mod tests {
             omega_deg_s: [-1e300; JOINTS],
         };
         let cmd = c.step(&huge, &sine(5.0, 10.0, 0.5));
+        assert!(
+            cmd.dp_bar
+                .iter()
+                .all(|u| u.is_finite() && u.abs() <= DP_MAX)
+        );
+        let huge_ref = Reference {
+            theta_deg: [1e300; JOINTS],
+            ..Reference::default()
+        };
+        let cmd = c.step(&plant.measure(), &huge_ref);
         assert!(
             cmd.dp_bar
                 .iter()
