@@ -151,6 +151,43 @@ impl DlfnnNtsmcParams {
     }
 }
 
+impl Default for DlfnnNtsmcParams {
+    /// The tuned defaults for our plant (docs/tuning.md: `carpal tune --controller
+    /// dlfnn-ntsmc`, Group 1, nominal plant). Centres, widths and the structure are the paper's;
+    /// the gains are in our units (deg, deg/s, bar) and differ from the paper's by orders of
+    /// magnitude.
+    fn default() -> Self {
+        let paper = Self::paper();
+        let mut surface = SurfaceParams {
+            a: 8.0,
+            b: 8.0,
+            a_hat: 0.0,
+            b_hat: 4.0,
+            ..paper.surface
+        };
+        surface.a_hat = surface.continuous_a_hat();
+        DlfnnNtsmcParams {
+            surface,
+            k1: [50.0; JOINTS],
+            k2: [50.0; JOINTS],
+            k3: [50.0; JOINTS],
+            kp: 0.1,
+            kv: 0.1,
+            dlfnn: DlfnnParams {
+                outer_loop: OuterLoop::Additive,
+                eta_f: 0.0,
+                eta_r1: 0.0,
+                eta_r2: 0.0,
+                eta_w: 0.01,
+                w_init: 0.0,
+                y4_init_bar: 0.0,
+                ..paper.dlfnn
+            },
+            ..paper
+        }
+    }
+}
+
 /// The DLFNN-NTSMC controller for the three joints.
 #[derive(Clone, Debug)]
 pub struct DlfnnNtsmc {

@@ -18,6 +18,7 @@
 //! - [`metrics`]: e_m, t_s, RMSE (eq 58), band error, violations, max |u|, recovery time.
 //! - [`gains`]: parameter checks (eqs 35, 38) and fixed-time bounds T1, T2 (eqs 39-40).
 //! - [`sim`]: the closed-loop runner: plant + controller + trajectory -> trace + metrics.
+//! - [`tune`]: the fair tuning procedure: one search, one budget, for every controller.
 //!
 //! Units: every public quantity names its unit (`theta_deg`, `dp_bar`, `t_s`). The plant works
 //! in SI internally and converts at its boundary.
@@ -37,6 +38,7 @@ pub mod ntsmc;
 pub mod plant;
 pub mod sim;
 pub mod trajectory;
+pub mod tune;
 
 pub use joint::{
     BoundTarget, Bounds, Command, Controller, InputLimits, JOINTS, Joint, Measurement, PerJoint,
