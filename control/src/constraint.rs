@@ -10,8 +10,10 @@
 //! beyond the bound, and once q exceeds [`Q_MAX`], the term is capped at its value at q = Q_MAX
 //! so it never becomes infinite; reaching the bound is reported so the supervisor can act.
 
-/// Largest exponent argument q evaluated; beyond it the term is held (e^20 ≈ 4.9e8).
-pub const Q_MAX: f64 = 20.0;
+/// Largest exponent argument q evaluated; beyond it (from |x| ≈ 0.91·x̄ on) the term is held
+/// at k·x̄²·(e^5 − 1) ≈ 147·k·x̄². A larger cap only adds a gain on s that the valve delay
+/// cannot follow: the loop then chatters at full pressure along the bound (docs/constraints.md).
+pub const Q_MAX: f64 = 5.0;
 
 /// One evaluated constraint term.
 #[derive(Clone, Copy, Debug, PartialEq)]

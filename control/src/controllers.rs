@@ -93,6 +93,16 @@ impl Gains {
         }
     }
 
+    /// The hand-reasoned starting point of the tuning procedure for `kind`.
+    pub fn tuning_start(kind: ControllerKind) -> Gains {
+        match kind {
+            ControllerKind::DlfnnNtsmc => Gains::DlfnnNtsmc(DlfnnNtsmcParams::tuning_start()),
+            ControllerKind::RbfnnSmc => Gains::RbfnnSmc(RbfnnSmcParams::tuning_start()),
+            ControllerKind::DoIsmc => Gains::DoIsmc(DoIsmcParams::tuning_start()),
+            ControllerKind::Pid => Gains::Pid(PidParams::tuning_start()),
+        }
+    }
+
     /// The paper's parameters of `kind`; the PID, which the paper does not have, gets its
     /// default.
     pub fn paper_for(kind: ControllerKind) -> Gains {
@@ -129,6 +139,16 @@ impl Gains {
             Gains::RbfnnSmc(p) => p.validate(),
             Gains::DoIsmc(p) => p.validate(),
             Gains::Pid(p) => p.validate(),
+        }
+    }
+
+    /// Check the parameters against the loop they will run in (e.g. observer gain × period).
+    pub fn validate_for(&self, setup: &LoopSetup) -> Result<(), String> {
+        match self {
+            Gains::DlfnnNtsmc(p) => p.validate(),
+            Gains::RbfnnSmc(p) => p.validate_for(setup),
+            Gains::DoIsmc(p) => p.validate_for(setup),
+            Gains::Pid(p) => p.validate_for(setup),
         }
     }
 

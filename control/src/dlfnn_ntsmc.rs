@@ -151,12 +151,13 @@ impl DlfnnNtsmcParams {
     }
 }
 
-impl Default for DlfnnNtsmcParams {
-    /// The tuned defaults for our plant (docs/tuning.md: `carpal tune --controller
-    /// dlfnn-ntsmc`, Group 1, nominal plant). Centres, widths and the structure are the paper's;
-    /// the gains are in our units (deg, deg/s, bar) and differ from the paper's by orders of
-    /// magnitude.
-    fn default() -> Self {
+impl DlfnnNtsmcParams {
+    /// The hand-reasoned starting point of the tuning procedure (docs/tuning.md). The paper's
+    /// structure, centres and α, β, l; a surface slope near 25 1/s and reaching gains of the same
+    /// size as the baselines' (our plant is heavily damped: the estimator does the work, as
+    /// integral action); wider memberships than the paper's 10 (with 10, ∂D̂/∂θ̇ is steep enough
+    /// to close a fast velocity loop through the network and oscillate behind the valve delay).
+    pub fn tuning_start() -> Self {
         let paper = Self::paper();
         let mut surface = SurfaceParams {
             a: 8.0,
@@ -168,16 +169,18 @@ impl Default for DlfnnNtsmcParams {
         surface.a_hat = surface.continuous_a_hat();
         DlfnnNtsmcParams {
             surface,
-            k1: [50.0; JOINTS],
-            k2: [50.0; JOINTS],
-            k3: [50.0; JOINTS],
-            kp: 0.1,
-            kv: 0.1,
+            k1: [20.0; JOINTS],
+            k2: [20.0; JOINTS],
+            k3: [20.0; JOINTS],
+            kp: 0.01,
+            kv: 0.01,
             dlfnn: DlfnnParams {
                 outer_loop: OuterLoop::Additive,
-                eta_f: 0.0,
-                eta_r1: 0.0,
-                eta_r2: 0.0,
+                width_theta_deg: 40.0,
+                width_omega_deg_s: 40.0,
+                eta_f: 1e-4,
+                eta_r1: 1e-4,
+                eta_r2: 1e-4,
                 eta_w: 0.01,
                 w_init: 0.0,
                 y4_init_bar: 0.0,
@@ -185,6 +188,13 @@ impl Default for DlfnnNtsmcParams {
             },
             ..paper
         }
+    }
+}
+
+impl Default for DlfnnNtsmcParams {
+    /// The tuned defaults (`carpal tune --controller dlfnn-ntsmc`, docs/tuning.md).
+    fn default() -> Self {
+        Self::tuning_start()
     }
 }
 
@@ -234,11 +244,17 @@ impl Controller for DlfnnNtsmc {
             .term(s, sp.alpha, sp.beta);
             let rhs = r.accel_deg_s2[j] - slope * e2 - reach - s * (fp.value + fv.value);
             let u = -y4 + rhs / ms;
+            let dp_max = self.setup.limits.dp_max_bar[j];
             out.dp_bar[j] = self.setup.limits.clamp(j, u);
             out.d_hat_deg_s2[j] = ms * y4;
             out.s_deg_s[j] = s;
             out.constraint_hit[j] = fp.at_bound || fv.at_bound;
-            self.nets[j].adapt(if s.is_finite() { s } else { 0.0 }, self.setup.dt_s);
+            // Conditional anti-windup (ours, as in the baselines): while u is saturated, do not
+            // learn in the direction that pushes u further into saturation. A larger Y4 lowers
+            // u, and the law raises Y4 when s > 0.
+            let winding = (u > dp_max && s < 0.0) || (u < -dp_max && s > 0.0);
+            let s_learn = if s.is_finite() && !winding { s } else { 0.0 };
+            self.nets[j].adapt(s_learn, self.setup.dt_s);
         }
         out
     }

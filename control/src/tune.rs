@@ -54,6 +54,8 @@ pub fn space(kind: ControllerKind) -> &'static [Dim] {
         dim("dlfnn.eta_w", 1e-4, 1.0, true),
         dim("dlfnn.eta_f", 1e-5, 1.0, true),
         dim("dlfnn.eta_r", 1e-5, 1.0, true),
+        dim("dlfnn.width_theta_deg", 2.0, 100.0, true),
+        dim("dlfnn.width_omega_deg_s", 2.0, 100.0, true),
     ];
     const RBFNN: &[Dim] = &[
         dim("lambda", 0.5, 100.0, true),
@@ -102,7 +104,9 @@ pub fn get(g: &Gains, i: usize) -> f64 {
             10 => p.kv,
             11 => p.dlfnn.eta_w,
             12 => p.dlfnn.eta_f,
-            _ => p.dlfnn.eta_r1,
+            13 => p.dlfnn.eta_r1,
+            14 => p.dlfnn.width_theta_deg,
+            _ => p.dlfnn.width_omega_deg_s,
         },
         Gains::RbfnnSmc(p) => match i {
             0 => p.lambda[0],
@@ -149,10 +153,12 @@ pub fn set(g: &mut Gains, i: usize, v: f64) {
                 10 => p.kv = v,
                 11 => p.dlfnn.eta_w = v,
                 12 => p.dlfnn.eta_f = v,
-                _ => {
+                13 => {
                     p.dlfnn.eta_r1 = v;
                     p.dlfnn.eta_r2 = v;
                 }
+                14 => p.dlfnn.width_theta_deg = v,
+                _ => p.dlfnn.width_omega_deg_s = v,
             }
             p.surface.a_hat = p.surface.continuous_a_hat();
         }
@@ -227,7 +233,7 @@ pub fn cost(m: &[JointMetrics; JOINTS]) -> f64 {
 
 /// Evaluate one parameter set on the experiment.
 pub fn evaluate(g: &Gains, sim: &SimConfig) -> f64 {
-    if g.validate().is_err() {
+    if g.validate_for(&sim.loop_setup()).is_err() {
         return f64::INFINITY;
     }
     let mut c = g.build(sim.loop_setup());

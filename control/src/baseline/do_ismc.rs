@@ -89,9 +89,9 @@ impl DoIsmcParams {
     }
 }
 
-impl Default for DoIsmcParams {
-    /// A stable starting point for our units (reasoning in `docs/baselines.md`).
-    fn default() -> Self {
+impl DoIsmcParams {
+    /// The hand-reasoned starting point of the tuning procedure (docs/tuning.md), a stable one for our units (reasoning in `docs/baselines.md`).
+    pub fn tuning_start() -> Self {
         Self {
             lambda1: [10.0; JOINTS],
             lambda2: [25.0; JOINTS],
@@ -101,6 +101,13 @@ impl Default for DoIsmcParams {
             d_m: [5.0; JOINTS],
             phi: [1.0; JOINTS],
         }
+    }
+}
+
+impl Default for DoIsmcParams {
+    /// The tuned defaults (`carpal tune`, docs/tuning.md).
+    fn default() -> Self {
+        Self::tuning_start()
     }
 }
 

@@ -44,15 +44,22 @@ impl PidParams {
     }
 }
 
-impl Default for PidParams {
-    /// kp ≈ 3.3× the joint's static stiffness (1/11 bar/deg), integral time 0.3 s, kd for a
+impl PidParams {
+    /// The hand-reasoned starting point of the tuning procedure (docs/tuning.md): kp ≈ 3.3× the joint's static stiffness (1/11 bar/deg), integral time 0.3 s, kd for a
     /// damping ratio ≈ 0.7 on the ideal test plant (reasoning in `docs/baselines.md`).
-    fn default() -> Self {
+    pub fn tuning_start() -> Self {
         Self {
             kp: [0.3; JOINTS],
             ki: [1.0; JOINTS],
             kd: [0.008; JOINTS],
         }
+    }
+}
+
+impl Default for PidParams {
+    /// The tuned defaults (`carpal tune`, docs/tuning.md).
+    fn default() -> Self {
+        Self::tuning_start()
     }
 }
 

@@ -109,9 +109,9 @@ impl RbfnnSmcParams {
     }
 }
 
-impl Default for RbfnnSmcParams {
-    /// A stable starting point for our units (reasoning in `docs/baselines.md`).
-    fn default() -> Self {
+impl RbfnnSmcParams {
+    /// The hand-reasoned starting point of the tuning procedure (docs/tuning.md), a stable one for our units (reasoning in `docs/baselines.md`).
+    pub fn tuning_start() -> Self {
         Self {
             lambda: [10.0; JOINTS],
             gamma: [0.02; JOINTS],
@@ -122,6 +122,13 @@ impl Default for RbfnnSmcParams {
             width_delta: 40.0,
             centre_span_deg: [20.0, 30.0],
         }
+    }
+}
+
+impl Default for RbfnnSmcParams {
+    /// The tuned defaults (`carpal tune`, docs/tuning.md).
+    fn default() -> Self {
+        Self::tuning_start()
     }
 }
 

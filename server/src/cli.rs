@@ -1,0 +1,425 @@
+//! The command line. Subcommand names, flags and JSON fields are a contract (issue 2).
+
+use crate::experiment::{
+    ControllerArg, ExperimentArgs, PlantArg, Run, TUNING_SEED, gains_for, load_gains, run_one,
+};
+use crate::report;
+use carpal_control::controllers::{ControllerKind, GainPreset, Gains};
+use carpal_control::gains::{JointGainReport, check_joint};
+use carpal_control::ntsmc::ReachingGains;
+use carpal_control::plant::Preset;
+use carpal_control::trajectory::Trajectory;
+use carpal_control::tune::{TuneConfig, tune};
+use carpal_control::{Bounds, Joint};
+use clap::{Parser, Subcommand};
+use serde::Serialize;
+use std::path::PathBuf;
+
+/// Carpal: pneumatic-muscle wrist rehabilitation — controller, simulator and session server.
+#[derive(Parser, Debug)]
+#[command(name = "carpal", version, about)]
+pub struct Cli {
+    /// What to do.
+    #[command(subcommand)]
+    pub command: Command,
+}
+
+/// Subcommands.
+#[derive(Subcommand, Debug)]
+pub enum Command {
+    /// Run one controller on the simulated robot and report the paper's metrics.
+    Simulate {
+        /// The controller.
+        #[arg(long, value_enum)]
+        controller: ControllerArg,
+        /// The experiment.
+        #[command(flatten)]
+        exp: ExperimentArgs,
+        /// Controller parameters (TOML, as `carpal tune` saves them); default: tuned defaults.
+        #[arg(long, value_name = "FILE")]
+        gains: Option<PathBuf>,
+        /// Print one JSON object instead of the text summary.
+        #[arg(long)]
+        json: bool,
+        /// Write the full-rate trace (t, θd, θ, e1, e2, u, D̂ per joint) as CSV.
+        #[arg(long, value_name = "FILE")]
+        csv: Option<PathBuf>,
+        /// Draw tracking, errors with bounds and control input as SVG.
+        #[arg(long, value_name = "FILE.svg")]
+        plot: Option<PathBuf>,
+    },
+    /// Run every controller on the same experiment; print a table like the paper's.
+    Compare {
+        /// The experiment.
+        #[command(flatten)]
+        exp: ExperimentArgs,
+        /// Parameters for one controller (repeatable, one file per controller).
+        #[arg(long, value_name = "FILE")]
+        gains: Vec<PathBuf>,
+        /// Print JSON (one report per controller) instead of the table.
+        #[arg(long)]
+        json: bool,
+        /// Draw every controller into one SVG figure.
+        #[arg(long, value_name = "FILE.svg")]
+        plot: Option<PathBuf>,
+    },
+    /// The fair tuning procedure (docs/tuning.md) on Group 1; prints and saves the gains.
+    Tune {
+        /// The controller.
+        #[arg(long, value_enum)]
+        controller: ControllerArg,
+        /// Number of closed-loop evaluations.
+        #[arg(long, default_value_t = 400, value_parser = clap::value_parser!(u64).range(1..=100_000))]
+        budget: u64,
+        /// Simulated plant preset.
+        #[arg(long, value_enum, default_value = "nominal")]
+        plant: PlantArg,
+        /// Seed of the search (the plant uses the tuning seed).
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        /// Start from these parameters instead of the documented starting point.
+        #[arg(long, value_name = "FILE")]
+        gains: Option<PathBuf>,
+        /// Where to save the gains (TOML); default `gains-<controller>.toml`.
+        #[arg(long, value_name = "FILE")]
+        out: Option<PathBuf>,
+    },
+    /// Check DLFNN-NTSMC parameters against the paper's conditions (eqs 35, 38) and bounds
+    /// (eqs 39-40).
+    Gains {
+        /// Which parameter set.
+        #[arg(long, value_enum, default_value = "default")]
+        preset: PresetArg,
+        /// Check this gains file instead of a preset.
+        #[arg(long, value_name = "FILE", conflicts_with = "preset")]
+        gains: Option<PathBuf>,
+        /// Print JSON.
+        #[arg(long)]
+        json: bool,
+    },
+}
+
+/// A parameter preset on the command line.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum PresetArg {
+    /// The paper's Group 1 values.
+    Paper,
+    /// The tuned defaults.
+    Default,
+}
+
+/// Run the parsed command.
+pub fn run(cli: Cli) -> Result<(), String> {
+    match cli.command {
+        Command::Simulate {
+            controller,
+            exp,
+            gains,
+            json,
+            csv,
+            plot,
+        } => simulate(controller.into(), &exp, gains, json, csv, plot),
+        Command::Compare {
+            exp,
+            gains,
+            json,
+            plot,
+        } => compare(&exp, &gains, json, plot),
+        Command::Tune {
+            controller,
+            budget,
+            plant,
+            seed,
+            gains,
+            out,
+        } => tune_cmd(controller.into(), budget as usize, plant, seed, gains, out),
+        Command::Gains {
+            preset,
+            gains,
+            json,
+        } => gains_cmd(preset, gains, json),
+    }
+}
+
+fn simulate(
+    kind: ControllerKind,
+    exp: &ExperimentArgs,
+    gains: Option<PathBuf>,
+    json: bool,
+    csv: Option<PathBuf>,
+    plot: Option<PathBuf>,
+) -> Result<(), String> {
+    let g = match gains {
+        Some(path) => {
+            let g = load_gains(&path)?;
+            if g.kind() != kind {
+                return Err(format!(
+                    "gains file {} is for {}, not {}",
+                    path.display(),
+                    g.kind().name(),
+                    kind.name()
+                ));
+            }
+            g
+        }
+        None => Gains::default_for(kind),
+    };
+    let sim = exp.sim_config();
+    let run = run_one(&sim, &g)?;
+    if let Some(path) = &csv {
+        report::write_csv(path, &run.trace)?;
+    }
+    if let Some(path) = &plot {
+        let title = format!(
+            "Group {} — {} on the {} plant",
+            exp.group,
+            kind.title(),
+            Preset::from(exp.plant).name()
+        );
+        report::write_svg(path, &title, &sim, &[&run])?;
+    }
+    let rep = run.report(exp, &sim);
+    if json {
+        println!("{}", to_json(&rep)?);
+    } else {
+        println!(
+            "{} on group {} ({} plant, {} s, seed {}): {} steps",
+            kind.title(),
+            exp.group,
+            rep.plant,
+            rep.duration_s,
+            rep.seed,
+            rep.steps
+        );
+        for j in Joint::ALL {
+            let m = &run.metrics[j.index()];
+            println!(
+                "  {}: e_m {:.3} deg, t_s {:.3} s, RMSE {:.4} deg, band {:.3} deg, violations {}, max|u| {:.3} bar",
+                j.name(),
+                m.e_m_deg,
+                m.t_s_s,
+                m.rmse_deg,
+                m.band_deg,
+                m.violations,
+                m.max_abs_u_bar
+            );
+        }
+    }
+    Ok(())
+}
+
+fn compare(
+    exp: &ExperimentArgs,
+    gains: &[PathBuf],
+    json: bool,
+    plot: Option<PathBuf>,
+) -> Result<(), String> {
+    let files = gains
+        .iter()
+        .map(|p| load_gains(p))
+        .collect::<Result<Vec<_>, _>>()?;
+    let sim = exp.sim_config();
+    let runs = ControllerKind::ALL
+        .iter()
+        .map(|&k| run_one(&sim, &gains_for(k, &files)))
+        .collect::<Result<Vec<Run>, _>>()?;
+    if let Some(path) = &plot {
+        let title = format!(
+            "Group {} — every controller on the {} plant (seed {})",
+            exp.group,
+            Preset::from(exp.plant).name(),
+            exp.seed
+        );
+        let refs: Vec<&Run> = runs.iter().collect();
+        report::write_svg(path, &title, &sim, &refs)?;
+    }
+    if json {
+        let reps: Vec<_> = runs.iter().map(|r| r.report(exp, &sim)).collect();
+        println!("{}", to_json(&reps)?);
+    } else {
+        println!(
+            "Group {} — {} plant, {} s, seed {}; bounds θ̄ = {}°, θ̄v = {}°/s on the {}",
+            exp.group,
+            Preset::from(exp.plant).name(),
+            exp.duration_s,
+            exp.seed,
+            exp.theta_max_deg,
+            exp.theta_v_max_deg_s,
+            match exp.bound_target {
+                crate::experiment::TargetArg::Error => "tracking errors",
+                crate::experiment::TargetArg::State => "joint state",
+            }
+        );
+        print!("{}", report::table(exp.group, &runs));
+    }
+    Ok(())
+}
+
+fn tune_cmd(
+    kind: ControllerKind,
+    budget: usize,
+    plant: PlantArg,
+    seed: u64,
+    start: Option<PathBuf>,
+    out: Option<PathBuf>,
+) -> Result<(), String> {
+    let base = match start {
+        Some(p) => load_gains(&p)?,
+        None => Gains::tuning_start(kind),
+    };
+    if base.kind() != kind {
+        return Err(format!(
+            "the starting gains are for {}, not {}",
+            base.kind().name(),
+            kind.name()
+        ));
+    }
+    let trajectory = Trajectory::Group1;
+    let cfg = TuneConfig {
+        sim: carpal_control::sim::SimConfig {
+            plant: Preset::from(plant).params(),
+            disturbance: trajectory.default_disturbance(),
+            trajectory,
+            duration_s: 60.0,
+            seed: TUNING_SEED,
+            bounds: Bounds::PAPER,
+        },
+        budget,
+        seed,
+        threads: std::thread::available_parallelism().map_or(1, |n| n.get()),
+    };
+    let out = out.unwrap_or_else(|| PathBuf::from(format!("gains-{}.toml", kind.name())));
+    eprintln!(
+        "tuning {} on group 1 ({} plant, seed {}), budget {budget} evaluations",
+        kind.title(),
+        Preset::from(plant).name(),
+        TUNING_SEED
+    );
+    let mut last_report = 0;
+    let r = tune(&base, &cfg, |n, c| {
+        if n == 1 || n >= last_report + 20 || n == budget {
+            eprintln!("  {n:>5}/{budget} evaluations, best cost {c:.4}");
+            last_report = n;
+        }
+    });
+    let text = toml::to_string(&r.gains).map_err(|e| format!("cannot encode the gains: {e}"))?;
+    let header = format!(
+        "# carpal tune --controller {} --budget {budget} --plant {} --seed {seed}\n# cost {:.4} (start {:.4}); see docs/tuning.md\n",
+        kind.name(),
+        Preset::from(plant).name(),
+        r.cost,
+        r.start_cost
+    );
+    std::fs::write(&out, format!("{header}{text}"))
+        .map_err(|e| format!("cannot write {}: {e}", out.display()))?;
+    print!("{header}{text}");
+    eprintln!("saved {}", out.display());
+    Ok(())
+}
+
+#[derive(Serialize)]
+#[allow(non_snake_case)]
+struct GainsReport {
+    preset: String,
+    alpha: f64,
+    beta: f64,
+    l_deg: f64,
+    joints: GainsByJoint,
+}
+
+#[derive(Serialize)]
+#[allow(non_snake_case)]
+struct GainsByJoint {
+    FE: JointGainReport,
+    AA: JointGainReport,
+    PS: JointGainReport,
+}
+
+fn gains_cmd(preset: PresetArg, file: Option<PathBuf>, json: bool) -> Result<(), String> {
+    let (name, g) = match file {
+        Some(p) => (p.display().to_string(), load_gains(&p)?),
+        None => {
+            let pr = match preset {
+                PresetArg::Paper => GainPreset::Paper,
+                PresetArg::Default => GainPreset::Default,
+            };
+            let name = match preset {
+                PresetArg::Paper => "paper",
+                PresetArg::Default => "default",
+            };
+            (
+                name.to_owned(),
+                Gains::preset(ControllerKind::DlfnnNtsmc, pr),
+            )
+        }
+    };
+    let Gains::DlfnnNtsmc(p) = g else {
+        return Err(format!(
+            "the parameter check is for dlfnn-ntsmc gains; {name} holds {} gains",
+            g.kind().name()
+        ));
+    };
+    let per: [JointGainReport; 3] = std::array::from_fn(|j| {
+        check_joint(
+            &p.surface,
+            &ReachingGains {
+                k1: p.k1[j],
+                k2: p.k2[j],
+                k3: p.k3[j],
+            },
+        )
+    });
+    let [fe, aa, ps] = per;
+    let rep = GainsReport {
+        preset: name,
+        alpha: p.surface.alpha,
+        beta: p.surface.beta,
+        l_deg: p.surface.l_deg,
+        joints: GainsByJoint {
+            FE: fe,
+            AA: aa,
+            PS: ps,
+        },
+    };
+    if json {
+        println!("{}", to_json(&rep)?);
+        return Ok(());
+    }
+    println!(
+        "DLFNN-NTSMC parameters '{}': α = {}, β = {}, l = {} deg",
+        rep.preset, rep.alpha, rep.beta, rep.l_deg
+    );
+    for (j, r) in Joint::ALL.iter().zip(per) {
+        println!(
+            "  {}: eq 35 residual {:+.3e} ({}), eq 38 residual {:+.3e} ({}), T1 = {:.4} s, T2 = {:.4} s; 1<α<2: {}, β>1: {}, l>0: {}, gains > 0: {}",
+            j.name(),
+            r.continuity_residual,
+            if r.continuous {
+                "continuous"
+            } else {
+                "NOT continuous"
+            },
+            r.differentiability_residual,
+            if r.differentiable {
+                "differentiable"
+            } else {
+                "not differentiable"
+            },
+            r.t1_s,
+            r.t2_s,
+            yes(r.alpha_ok),
+            yes(r.beta_ok),
+            yes(r.l_ok),
+            yes(r.gains_positive)
+        );
+    }
+    Ok(())
+}
+
+fn yes(b: bool) -> &'static str {
+    if b { "yes" } else { "NO" }
+}
+
+fn to_json<T: Serialize>(v: &T) -> Result<String, String> {
+    serde_json::to_string_pretty(v).map_err(|e| format!("cannot encode JSON: {e}"))
+}

@@ -1,0 +1,245 @@
+//! An offline experiment from command-line arguments, and its JSON report.
+
+use carpal_control::controllers::{ControllerKind, Gains};
+use carpal_control::metrics::JointMetrics;
+use carpal_control::plant::Preset;
+use carpal_control::sim::{SimConfig, Trace, run};
+use carpal_control::trajectory::Trajectory;
+use carpal_control::{BoundTarget, Bounds, JOINTS, PerJoint};
+use clap::Args;
+use serde::Serialize;
+use std::path::Path;
+
+/// The seed every report uses unless told otherwise.
+pub const DEFAULT_SEED: u64 = 2026;
+/// The seed the tuning procedure uses (different from the reporting seed).
+pub const TUNING_SEED: u64 = 7;
+/// Longest offline run (s).
+pub const MAX_DURATION_S: f64 = 3600.0;
+
+/// Plant preset on the command line.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum PlantArg {
+    /// No non-idealities.
+    Ideal,
+    /// Every non-ideality at its nominal size.
+    Nominal,
+}
+
+impl From<PlantArg> for Preset {
+    fn from(p: PlantArg) -> Self {
+        match p {
+            PlantArg::Ideal => Preset::Ideal,
+            PlantArg::Nominal => Preset::Nominal,
+        }
+    }
+}
+
+/// What the bounds constrain.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum TargetArg {
+    /// The joint state (θ, θ̇).
+    State,
+    /// The tracking errors (e1, e2).
+    Error,
+}
+
+/// A controller name on the command line.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum ControllerArg {
+    /// DLFNN-NTSMC, the paper's controller.
+    DlfnnNtsmc,
+    /// RBFNN-SMC.
+    RbfnnSmc,
+    /// DO-ISMC.
+    DoIsmc,
+    /// PID.
+    Pid,
+}
+
+impl From<ControllerArg> for ControllerKind {
+    fn from(c: ControllerArg) -> Self {
+        match c {
+            ControllerArg::DlfnnNtsmc => ControllerKind::DlfnnNtsmc,
+            ControllerArg::RbfnnSmc => ControllerKind::RbfnnSmc,
+            ControllerArg::DoIsmc => ControllerKind::DoIsmc,
+            ControllerArg::Pid => ControllerKind::Pid,
+        }
+    }
+}
+
+fn parse_duration(s: &str) -> Result<f64, String> {
+    let v: f64 = s
+        .parse()
+        .map_err(|_| format!("'{s}' is not a number of seconds"))?;
+    if !(v.is_finite() && v > 0.0 && v <= MAX_DURATION_S) {
+        return Err(format!(
+            "the duration must be > 0 and <= {MAX_DURATION_S} s, got {s}"
+        ));
+    }
+    Ok(v)
+}
+
+fn parse_bound(s: &str) -> Result<f64, String> {
+    let v: f64 = s.parse().map_err(|_| format!("'{s}' is not a number"))?;
+    if !(v.is_finite() && v > 0.0) {
+        return Err(format!("a bound must be finite and > 0, got {s}"));
+    }
+    Ok(v)
+}
+
+/// The experiment: trajectory group, plant, length, seed and constraint bounds.
+#[derive(Args, Clone, Debug)]
+pub struct ExperimentArgs {
+    /// Trajectory group of the paper (1: irregular, 2: variable amplitude + d_L, 3: variable
+    /// frequency + d_L).
+    #[arg(long, value_parser = clap::value_parser!(u8).range(1..=3))]
+    pub group: u8,
+    /// Simulated plant preset.
+    #[arg(long, value_enum, default_value = "nominal")]
+    pub plant: PlantArg,
+    /// Length of the run (s).
+    #[arg(long = "duration", value_parser = parse_duration, default_value = "60")]
+    pub duration_s: f64,
+    /// Seed of the plant's sensor noise.
+    #[arg(long, default_value_t = DEFAULT_SEED)]
+    pub seed: u64,
+    /// Angle bound θ̄ for every joint (deg).
+    #[arg(long = "theta-max-deg", value_parser = parse_bound, default_value = "5")]
+    pub theta_max_deg: f64,
+    /// Rate bound θ̄v for every joint (deg/s).
+    #[arg(long = "theta-v-max-deg-s", value_parser = parse_bound, default_value = "10")]
+    pub theta_v_max_deg_s: f64,
+    /// What the bounds constrain.
+    #[arg(long = "bound-target", value_enum, default_value = "error")]
+    pub bound_target: TargetArg,
+}
+
+impl ExperimentArgs {
+    /// The closed-loop experiment these arguments describe.
+    pub fn sim_config(&self) -> SimConfig {
+        let trajectory = Trajectory::group(self.group).expect("clap keeps the group in 1..=3");
+        SimConfig {
+            plant: Preset::from(self.plant).params(),
+            disturbance: trajectory.default_disturbance(),
+            trajectory,
+            duration_s: self.duration_s,
+            seed: self.seed,
+            bounds: Bounds {
+                target: match self.bound_target {
+                    TargetArg::State => BoundTarget::State,
+                    TargetArg::Error => BoundTarget::Error,
+                },
+                theta_max_deg: [self.theta_max_deg; JOINTS],
+                theta_v_max_deg_s: [self.theta_v_max_deg_s; JOINTS],
+            },
+        }
+    }
+}
+
+/// Read a gains file (TOML, as `carpal tune` writes it) and check its parameters.
+pub fn load_gains(path: &Path) -> Result<Gains, String> {
+    let text = std::fs::read_to_string(path)
+        .map_err(|e| format!("cannot read gains file {}: {e}", path.display()))?;
+    let g: Gains = toml::from_str(&text).map_err(|e| {
+        let msg = e.to_string();
+        let first = msg.lines().next().unwrap_or("parse error").to_owned();
+        format!("gains file {} does not parse: {first}", path.display())
+    })?;
+    g.validate()
+        .map_err(|e| format!("gains file {}: {e}", path.display()))?;
+    Ok(g)
+}
+
+/// The gains to use for `kind`: from one of `files` if any is for `kind`, else the default.
+pub fn gains_for(kind: ControllerKind, files: &[Gains]) -> Gains {
+    files
+        .iter()
+        .find(|g| g.kind() == kind)
+        .cloned()
+        .unwrap_or_else(|| Gains::default_for(kind))
+}
+
+/// Metrics keyed by joint name, in joint order.
+#[derive(Clone, Debug, Serialize)]
+#[allow(non_snake_case)]
+pub struct ByJoint {
+    /// Flexion/extension.
+    pub FE: JointMetrics,
+    /// Abduction/adduction.
+    pub AA: JointMetrics,
+    /// Pronation/supination.
+    pub PS: JointMetrics,
+}
+
+impl From<PerJoint<JointMetrics>> for ByJoint {
+    fn from(m: PerJoint<JointMetrics>) -> Self {
+        let [fe, aa, ps] = m;
+        ByJoint {
+            FE: fe,
+            AA: aa,
+            PS: ps,
+        }
+    }
+}
+
+/// The JSON report of one run (`carpal simulate --json`). Field names are a contract.
+#[derive(Clone, Debug, Serialize)]
+pub struct RunReport {
+    /// Controller name.
+    pub controller: &'static str,
+    /// Trajectory group.
+    pub group: u8,
+    /// Plant preset.
+    pub plant: &'static str,
+    /// Length (s).
+    pub duration_s: f64,
+    /// Control periods run.
+    pub steps: usize,
+    /// Seed.
+    pub seed: u64,
+    /// The bounds.
+    pub bounds: Bounds,
+    /// Per-joint metrics.
+    pub joints: ByJoint,
+}
+
+/// One controller run of an experiment.
+pub struct Run {
+    /// Which controller.
+    pub kind: ControllerKind,
+    /// The trace.
+    pub trace: Trace,
+    /// Its metrics.
+    pub metrics: PerJoint<JointMetrics>,
+}
+
+/// Build the controller from `gains` and run it on `sim`.
+pub fn run_one(sim: &SimConfig, gains: &Gains) -> Result<Run, String> {
+    let setup = sim.loop_setup();
+    gains.validate_for(&setup)?;
+    let mut c = gains.build(setup);
+    let trace = run(sim, &mut c);
+    let metrics = trace.metrics(&sim.metrics_config());
+    Ok(Run {
+        kind: gains.kind(),
+        trace,
+        metrics,
+    })
+}
+
+impl Run {
+    /// The JSON report of this run.
+    pub fn report(&self, args: &ExperimentArgs, sim: &SimConfig) -> RunReport {
+        RunReport {
+            controller: self.kind.name(),
+            group: args.group,
+            plant: Preset::from(args.plant).name(),
+            duration_s: sim.duration_s,
+            steps: self.trace.len(),
+            seed: sim.seed,
+            bounds: sim.bounds,
+            joints: self.metrics.into(),
+        }
+    }
+}

@@ -1,0 +1,16 @@
+//! `carpal-server`: the `carpal` binary's library.
+//!
+//! Layout:
+//! - [`cli`]: the command line (clap) and the offline subcommands `simulate`, `compare`,
+//!   `tune` and `gains`.
+//! - [`experiment`]: building an experiment (plant, trajectory, bounds, gains) from arguments,
+//!   and its JSON report.
+//! - [`report`]: what a run writes: the full-rate CSV trace, the SVG figures and the
+//!   paper-shaped table.
+//!
+//! The session server (`carpal serve`: control thread, REST/WebSocket API, storage) builds on
+//! these in later work.
+
+pub mod cli;
+pub mod experiment;
+pub mod report;
