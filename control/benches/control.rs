@@ -1,1 +1,100 @@
-fn main() {}
+//! Speed of the control core (`cargo bench -p carpal-control`):
+//! - one controller step for all three joints, for every controller (goal for DLFNN-NTSMC:
+//!   ≤ 1 µs);
+//! - one plant step;
+//! - a 60 s closed-loop run (60 000 periods, nominal plant, Group 1) per controller (goal:
+//!   ≥ 1000× faster than real time, i.e. ≤ 60 ms).
+
+use carpal_control::controllers::{ControllerKind, GainPreset, Gains};
+use carpal_control::plant::{Plant, PlantParams};
+use carpal_control::sim::{SimConfig, run};
+use carpal_control::trajectory::Trajectory;
+use carpal_control::{Bounds, Controller, Measurement};
+use criterion::{Criterion, criterion_group, criterion_main};
+use std::hint::black_box;
+use std::time::Duration;
+
+fn config() -> SimConfig {
+    let trajectory = Trajectory::Group1;
+    SimConfig {
+        plant: PlantParams::nominal(),
+        disturbance: trajectory.default_disturbance(),
+        trajectory,
+        duration_s: 60.0,
+        seed: 2026,
+        bounds: Bounds::PAPER,
+    }
+}
+
+/// Measurements and references along a real run, so each step sees realistic, changing inputs.
+fn inputs(cfg: &SimConfig, n: usize) -> Vec<(Measurement, carpal_control::Reference)> {
+    let mut plant = Plant::new(cfg.plant, 1);
+    let mut c = Gains::default_for(ControllerKind::Pid).build(cfg.loop_setup());
+    (0..n)
+        .map(|k| {
+            let t = k as f64 * 1e-3;
+            let y = plant.measure();
+            let r = cfg.trajectory.reference(t);
+            let u = c.step(&y, &r);
+            plant.step(&u.dp_bar, &[0.0; 3]);
+            (y, r)
+        })
+        .collect()
+}
+
+fn controller_steps(c: &mut Criterion) {
+    let cfg = config();
+    let data = inputs(&cfg, 4096);
+    let mut group = c.benchmark_group("controller_step_3_joints");
+    for kind in ControllerKind::ALL {
+        for preset in [GainPreset::Default, GainPreset::Paper] {
+            if kind == ControllerKind::Pid && preset == GainPreset::Paper {
+                continue;
+            }
+            let mut ctrl = Gains::preset(kind, preset).build(cfg.loop_setup());
+            let mut k = 0;
+            let name = format!("{}/{:?}", kind.name(), preset).to_lowercase();
+            group.bench_function(name, |b| {
+                b.iter(|| {
+                    let (y, r) = &data[k & 4095];
+                    k += 1;
+                    black_box(ctrl.step(black_box(y), black_box(r)))
+                })
+            });
+        }
+    }
+    group.finish();
+}
+
+fn plant_step(c: &mut Criterion) {
+    let mut plant = Plant::new(PlantParams::nominal(), 1);
+    let mut k = 0u64;
+    c.bench_function("plant_step_nominal", |b| {
+        b.iter(|| {
+            k += 1;
+            let u = 0.5 * ((k % 6000) as f64 * 1e-3).sin();
+            plant.step(black_box(&[u, -u, 0.3 * u]), black_box(&[0.1; 3]));
+            black_box(plant.measure())
+        })
+    });
+}
+
+fn closed_loop_60s(c: &mut Criterion) {
+    let cfg = config();
+    let mut group = c.benchmark_group("closed_loop_60s_nominal_group1");
+    group.sample_size(10);
+    group.measurement_time(Duration::from_secs(8));
+    for kind in ControllerKind::ALL {
+        let gains = Gains::default_for(kind);
+        group.bench_function(kind.name(), |b| {
+            b.iter(|| {
+                let mut ctrl = gains.build(cfg.loop_setup());
+                black_box(run(&cfg, &mut ctrl).len())
+            })
+        });
+    }
+    group.finish();
+}
+
+criterion_group!(benches, controller_steps, plant_step, closed_loop_60s);
+criterion_main!(benches);

@@ -61,6 +61,7 @@ impl ControllerKind {
 /// The parameters of one controller.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(tag = "controller", content = "params", rename_all = "kebab-case")]
+#[allow(clippy::large_enum_variant)] // a configuration value, copied rarely
 pub enum Gains {
     /// DLFNN-NTSMC.
     DlfnnNtsmc(DlfnnNtsmcParams),
@@ -165,6 +166,7 @@ impl Gains {
 
 /// Any controller, dispatched by `match` (no allocation, no vtable).
 #[derive(Clone, Debug)]
+#[allow(clippy::large_enum_variant)] // inline on purpose: the control thread owns it by value
 pub enum AnyController {
     /// DLFNN-NTSMC.
     DlfnnNtsmc(DlfnnNtsmc),

@@ -67,6 +67,10 @@ pub struct DlfnnParams {
     pub y4_init_bar: f64,
     /// σ-modification leak on the output weights (1/s); 0 = the paper's law.
     pub leak_per_s: f64,
+    /// Clamp each input into the span of its centres before Layer 1 (ours, not the paper's):
+    /// outside that span every membership decays to 0 and D̂ collapses to 0 exactly when the
+    /// joint is moving fastest, which turns a disturbance step into a limit cycle.
+    pub clamp_inputs: bool,
 }
 
 /// One network (one joint).
@@ -74,6 +78,8 @@ pub struct DlfnnParams {
 pub struct Dlfnn {
     p: DlfnnParams,
     centres: [[f64; MF]; 2],
+    /// (min, max) of each input's centres.
+    span: [(f64, f64); 2],
     widths: [f64; 2],
     /// Output weights as a matrix: W[(k, j)] = w_n with n = 11k + j, so Y4 = μ1ᵀ·W·μ2.
     w: SMatrix<f64, MF, MF>,
@@ -109,6 +115,12 @@ impl Dlfnn {
         let mut n = Dlfnn {
             p,
             centres: [centres_theta_deg, centres_omega_deg_s],
+            span: [centres_theta_deg, centres_omega_deg_s].map(|c| {
+                c.iter()
+                    .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), &v| {
+                        (lo.min(v), hi.max(v))
+                    })
+            }),
             widths: [p.width_theta_deg, p.width_omega_deg_s],
             w: SMatrix::zeros(),
             wf: [0.0; 2],
@@ -155,6 +167,11 @@ impl Dlfnn {
             // A numerical failure must not stick: learn again from the initial state.
             self.reset();
         }
+        let x = if self.p.clamp_inputs {
+            std::array::from_fn(|m| x[m].clamp(self.span[m].0, self.span[m].1))
+        } else {
+            x
+        };
         self.x = x;
         for m in 0..2 {
             let (y1, _) = self.layer1(x[m], self.wf[m]);
@@ -279,6 +296,7 @@ mod tests {
             feedback_init: 0.1,
             y4_init_bar: 1.0,
             leak_per_s: 0.0,
+            clamp_inputs: false,
         }
     }
 
@@ -398,6 +416,20 @@ mod tests {
         let a = n.forward([15.0, 8.0]);
         let b = n.output_with([-15.0, -8.0], [0.1; 2], [[0.1; MF]; 2]);
         assert!((a - b).abs() < 1e-12 * a.abs(), "{a} vs {b}");
+    }
+
+    #[test]
+    fn clamped_inputs_keep_the_estimate_outside_the_centres() {
+        let mut p = params(OuterLoop::Additive);
+        p.feedback_init = 0.0;
+        let mut free = Dlfnn::new(p, paper_centres(20.0), paper_centres(15.0));
+        p.clamp_inputs = true;
+        let mut clamped = Dlfnn::new(p, paper_centres(20.0), paper_centres(15.0));
+        let edge = clamped.forward([0.0, 15.0]);
+        clamped.reset();
+        let far = clamped.forward([0.0, 80.0]);
+        assert_eq!(edge, far);
+        assert!(free.forward([0.0, 80.0]) < 0.01 * far);
     }
 
     #[test]

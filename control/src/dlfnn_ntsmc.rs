@@ -66,6 +66,7 @@ impl DlfnnNtsmcParams {
                 feedback_init: 0.1,
                 y4_init_bar: 0.0,
                 leak_per_s: 0.0,
+                clamp_inputs: false,
             },
             centres_theta_deg: [paper_centres(20.0); JOINTS],
             centres_omega_deg_s: [
@@ -184,6 +185,7 @@ impl DlfnnNtsmcParams {
                 eta_w: 0.01,
                 w_init: 0.0,
                 y4_init_bar: 0.0,
+                clamp_inputs: true,
                 ..paper.dlfnn
             },
             ..paper

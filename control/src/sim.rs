@@ -68,6 +68,9 @@ pub struct JointSignals {
     pub omega_deg_s: Vec<f64>,
     /// e1 = θ − θd (deg).
     pub e1_deg: Vec<f64>,
+    /// The true error θ_true − θd (deg), which only a simulation knows (no sensor noise or
+    /// quantisation).
+    pub e1_true_deg: Vec<f64>,
     /// e2 = θ̇ − θ̇d (deg/s).
     pub e2_deg_s: Vec<f64>,
     /// u = ΔP (bar).
@@ -84,6 +87,7 @@ impl JointSignals {
             theta_deg: v(),
             omega_deg_s: v(),
             e1_deg: v(),
+            e1_true_deg: v(),
             e2_deg_s: v(),
             u_bar: v(),
             d_hat_deg_s2: v(),
@@ -113,15 +117,25 @@ impl Trace {
         self.len() == 0
     }
 
-    /// The metrics of every joint.
+    /// The metrics of every joint, on the measured angle (as hardware would score it).
     pub fn metrics(&self, cfg: &MetricsConfig) -> PerJoint<JointMetrics> {
+        self.metrics_of(cfg, false)
+    }
+
+    /// The metrics of every joint with e1 taken from the true angle instead of the IMU's
+    /// (rates and violations stay on the measurement).
+    pub fn metrics_true(&self, cfg: &MetricsConfig) -> PerJoint<JointMetrics> {
+        self.metrics_of(cfg, true)
+    }
+
+    fn metrics_of(&self, cfg: &MetricsConfig, truth: bool) -> PerJoint<JointMetrics> {
         std::array::from_fn(|j| {
             let s = &self.joints[j];
             joint_metrics(
                 cfg,
                 &JointTrace {
                     joint: crate::Joint::ALL[j],
-                    e1_deg: &s.e1_deg,
+                    e1_deg: if truth { &s.e1_true_deg } else { &s.e1_deg },
                     e2_deg_s: &s.e2_deg_s,
                     theta_deg: &s.theta_deg,
                     omega_deg_s: &s.omega_deg_s,
@@ -145,6 +159,7 @@ pub fn run(cfg: &SimConfig, controller: &mut impl Controller) -> Trace {
         let y = plant.measure();
         let r = cfg.trajectory.reference(t);
         let c = controller.step(&y, &r);
+        let truth = plant.theta_deg();
         if c.constraint_hit.iter().any(|&h| h) {
             constraint_hits += 1;
         }
@@ -154,6 +169,7 @@ pub fn run(cfg: &SimConfig, controller: &mut impl Controller) -> Trace {
             s.theta_deg.push(y.theta_deg[j]);
             s.omega_deg_s.push(y.omega_deg_s[j]);
             s.e1_deg.push(y.theta_deg[j] - r.theta_deg[j]);
+            s.e1_true_deg.push(truth[j] - r.theta_deg[j]);
             s.e2_deg_s.push(y.omega_deg_s[j] - r.omega_deg_s[j]);
             s.u_bar.push(c.dp_bar[j]);
             s.d_hat_deg_s2.push(c.d_hat_deg_s2[j]);

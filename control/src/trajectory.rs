@@ -396,7 +396,7 @@ pub const PAPER_PULSE_END_S: f64 = 42.5;
 
 /// An external disturbance d_L added at the plant input (bar, paper eq 10: the plant sees
 /// u − d_L).
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum Disturbance {
     /// No external disturbance.
@@ -406,6 +406,16 @@ pub enum Disturbance {
     /// d_L = 0.5·sin(0.1πt) for t ∈ (41.5 s, 42.5 s), 0.18 + 0.6·sin(0.2πt) otherwise.
     /// (Note the "pulse" is a sudden step of the profile, about −0.44 bar at 41.5 s.)
     Paper,
+    /// A constant load that steps at `at_s`, the same on every joint: d_L = `before_bar` for
+    /// t < at_s and `after_bar` from then on (the tuning procedure's disturbance-rejection check).
+    Step {
+        /// When the step happens (s).
+        at_s: f64,
+        /// d_L before the step (bar).
+        before_bar: f64,
+        /// d_L after the step (bar).
+        after_bar: f64,
+    },
 }
 
 impl Disturbance {
@@ -414,6 +424,7 @@ impl Disturbance {
         match self {
             Disturbance::None => "none",
             Disturbance::Paper => "paper",
+            Disturbance::Step { .. } => "step",
         }
     }
 
@@ -430,6 +441,11 @@ impl Disturbance {
                 };
                 [d; JOINTS]
             }
+            &Disturbance::Step {
+                at_s,
+                before_bar,
+                after_bar,
+            } => [if t_s >= at_s { after_bar } else { before_bar }; JOINTS],
         }
     }
 
@@ -438,6 +454,7 @@ impl Disturbance {
         match self {
             Disturbance::None => None,
             Disturbance::Paper => Some((PAPER_PULSE_START_S, PAPER_PULSE_END_S)),
+            &Disturbance::Step { at_s, .. } => Some((at_s, at_s)),
         }
     }
 }

@@ -2,9 +2,14 @@
 //! and the same objective for every controller.
 //!
 //! - Experiment: Group 1 on the given plant (the nominal one by default), 60 s, a tuning seed
-//!   that differs from the reporting seed, the paper's bounds.
-//! - Objective: Σ over FE and AA of (RMSE + 0.1·e_m) in degrees, plus 1 per constraint
-//!   violation (entries, both joints); a run with any non-finite metric costs +∞.
+//!   that differs from the reporting seed, the paper's bounds; run twice: as it is, and as a
+//!   robustness check on a perturbed plant (valve dead time × [`DELAY_FACTOR`]) under a generic
+//!   load on every joint, d_L = +[`LOAD_BAR`] from the start and −[`LOAD_BAR`] from
+//!   [`LOAD_STEP_AT_S`] on (the classic load-disturbance and delay-margin checks of controller
+//!   tuning: a constant load and a step of 2·LOAD_BAR; it is not the Group 2/3 profile).
+//! - Objective: for each run, Σ over FE and AA of (RMSE + 0.1·e_m) in degrees, plus 1 per
+//!   constraint violation (entries, both joints); the two runs' costs add. A run with any
+//!   non-finite metric costs +∞.
 //! - Search: a (1+λ) evolution strategy in the unit cube of each controller's tunable
 //!   parameters (log-scaled where the parameter is a gain), started from the controller's
 //!   default, λ = 4 candidates per generation from a seeded Gaussian with step σ (0.1 of the
@@ -16,6 +21,7 @@ use crate::controllers::{ControllerKind, Gains};
 use crate::joint::JOINTS;
 use crate::metrics::JointMetrics;
 use crate::sim::{SimConfig, run};
+use crate::trajectory::Disturbance;
 use rand_chacha::ChaCha8Rng;
 use rand_core::SeedableRng;
 use rand_distr::{Distribution, StandardNormal};
@@ -231,14 +237,37 @@ pub fn cost(m: &[JointMetrics; JOINTS]) -> f64 {
     if c.is_finite() { c } else { f64::INFINITY }
 }
 
-/// Evaluate one parameter set on the experiment.
+/// The load of the robustness run (bar): +LOAD_BAR, then −LOAD_BAR.
+pub const LOAD_BAR: f64 = 0.3;
+/// The robustness run's valve dead time relative to the experiment's.
+pub const DELAY_FACTOR: f64 = 1.5;
+/// Time of the load step (s).
+pub const LOAD_STEP_AT_S: f64 = 30.0;
+
+/// Evaluate one parameter set: the cost of the experiment plus that of the robustness run.
 pub fn evaluate(g: &Gains, sim: &SimConfig) -> f64 {
     if g.validate_for(&sim.loop_setup()).is_err() {
         return f64::INFINITY;
     }
-    let mut c = g.build(sim.loop_setup());
-    let trace = run(sim, &mut c);
-    cost(&trace.metrics(&sim.metrics_config()))
+    let mut plant = sim.plant;
+    plant.valve.delay_s *= DELAY_FACTOR;
+    let stepped = SimConfig {
+        plant,
+        disturbance: Disturbance::Step {
+            at_s: LOAD_STEP_AT_S,
+            before_bar: LOAD_BAR,
+            after_bar: -LOAD_BAR,
+        },
+        ..sim.clone()
+    };
+    [sim, &stepped]
+        .iter()
+        .map(|s| {
+            let mut c = g.build(s.loop_setup());
+            let trace = run(s, &mut c);
+            cost(&trace.metrics(&s.metrics_config()))
+        })
+        .sum()
 }
 
 /// Settings of one tuning run.

@@ -59,6 +59,9 @@ pub enum Command {
         /// Print JSON (one report per controller) instead of the table.
         #[arg(long)]
         json: bool,
+        /// Score e1 on the simulation's true angle instead of the IMU's (no sensor floor).
+        #[arg(long)]
+        true_angle: bool,
         /// Draw every controller into one SVG figure.
         #[arg(long, value_name = "FILE.svg")]
         plot: Option<PathBuf>,
@@ -123,8 +126,9 @@ pub fn run(cli: Cli) -> Result<(), String> {
             exp,
             gains,
             json,
+            true_angle,
             plot,
-        } => compare(&exp, &gains, json, plot),
+        } => compare(&exp, &gains, json, true_angle, plot),
         Command::Tune {
             controller,
             budget,
@@ -212,6 +216,7 @@ fn compare(
     exp: &ExperimentArgs,
     gains: &[PathBuf],
     json: bool,
+    true_angle: bool,
     plot: Option<PathBuf>,
 ) -> Result<(), String> {
     let files = gains
@@ -223,6 +228,17 @@ fn compare(
         .iter()
         .map(|&k| run_one(&sim, &gains_for(k, &files)))
         .collect::<Result<Vec<Run>, _>>()?;
+    let runs: Vec<Run> = if true_angle {
+        let cfg = sim.metrics_config();
+        runs.into_iter()
+            .map(|r| Run {
+                metrics: r.trace.metrics_true(&cfg),
+                ..r
+            })
+            .collect()
+    } else {
+        runs
+    };
     if let Some(path) = &plot {
         let title = format!(
             "Group {} — every controller on the {} plant (seed {})",
@@ -238,7 +254,7 @@ fn compare(
         println!("{}", to_json(&reps)?);
     } else {
         println!(
-            "Group {} — {} plant, {} s, seed {}; bounds θ̄ = {}°, θ̄v = {}°/s on the {}",
+            "Group {} — {} plant, {} s, seed {}; bounds θ̄ = {}°, θ̄v = {}°/s on the {}; e1 from the {}",
             exp.group,
             Preset::from(exp.plant).name(),
             exp.duration_s,
@@ -248,7 +264,8 @@ fn compare(
             match exp.bound_target {
                 crate::experiment::TargetArg::Error => "tracking errors",
                 crate::experiment::TargetArg::State => "joint state",
-            }
+            },
+            if true_angle { "true angle" } else { "IMU" }
         );
         print!("{}", report::table(exp.group, &runs));
     }

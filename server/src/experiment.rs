@@ -99,16 +99,16 @@ pub struct ExperimentArgs {
     #[arg(long, value_enum, default_value = "nominal")]
     pub plant: PlantArg,
     /// Length of the run (s).
-    #[arg(long = "duration", value_parser = parse_duration, default_value = "60")]
+    #[arg(long = "duration", value_parser = parse_duration, default_value = "60", allow_negative_numbers = true)]
     pub duration_s: f64,
     /// Seed of the plant's sensor noise.
     #[arg(long, default_value_t = DEFAULT_SEED)]
     pub seed: u64,
     /// Angle bound θ̄ for every joint (deg).
-    #[arg(long = "theta-max-deg", value_parser = parse_bound, default_value = "5")]
+    #[arg(long = "theta-max-deg", value_parser = parse_bound, default_value = "5", allow_negative_numbers = true)]
     pub theta_max_deg: f64,
     /// Rate bound θ̄v for every joint (deg/s).
-    #[arg(long = "theta-v-max-deg-s", value_parser = parse_bound, default_value = "10")]
+    #[arg(long = "theta-v-max-deg-s", value_parser = parse_bound, default_value = "10", allow_negative_numbers = true)]
     pub theta_v_max_deg_s: f64,
     /// What the bounds constrain.
     #[arg(long = "bound-target", value_enum, default_value = "error")]

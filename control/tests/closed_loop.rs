@@ -1,0 +1,69 @@
+//! Closed-loop behaviour of every controller on the simulated robot.
+
+use carpal_control::controllers::{ControllerKind, Gains};
+use carpal_control::metrics::JointMetrics;
+use carpal_control::plant::Preset;
+use carpal_control::sim::{SimConfig, Trace, run};
+use carpal_control::trajectory::Trajectory;
+use carpal_control::{Bounds, PerJoint};
+
+fn config(preset: Preset, group: u8, seed: u64) -> SimConfig {
+    let trajectory = Trajectory::group(group).unwrap();
+    SimConfig {
+        plant: preset.params(),
+        disturbance: trajectory.default_disturbance(),
+        trajectory,
+        duration_s: 60.0,
+        seed,
+        bounds: Bounds::PAPER,
+    }
+}
+
+fn simulate(cfg: &SimConfig, kind: ControllerKind) -> (Trace, PerJoint<JointMetrics>) {
+    let mut c = Gains::default_for(kind).build(cfg.loop_setup());
+    let trace = run(cfg, &mut c);
+    let m = trace.metrics(&cfg.metrics_config());
+    (trace, m)
+}
+
+#[test]
+fn every_controller_tracks_group1_on_the_ideal_plant() {
+    let cfg = config(Preset::Ideal, 1, 1);
+    for kind in ControllerKind::ALL {
+        let (_, m) = simulate(&cfg, kind);
+        for (j, jm) in m.iter().enumerate().take(2) {
+            // Group 1 moves FE over ±17.6° and AA over ±11°; tracking means a steady error
+            // far below that.
+            assert!(
+                jm.rmse_deg < 0.3 && jm.band_deg < 1.0,
+                "{kind:?} joint {j}: {jm:?}"
+            );
+        }
+    }
+}
+
+#[test]
+fn dlfnn_ntsmc_converges_on_the_ideal_plant() {
+    let cfg = config(Preset::Ideal, 1, 1);
+    let (trace, m) = simulate(&cfg, ControllerKind::DlfnnNtsmc);
+    for jm in &m[..2] {
+        assert!(jm.t_s_s < 10.0 && jm.violations == 0, "{jm:?}");
+    }
+    // Converges: the error of the last 10 s is well inside the band reached after 10 s.
+    for s in &trace.joints[..2] {
+        let tail = &s.e1_deg[50_000..];
+        let tail_max = tail.iter().fold(0.0f64, |a, e| a.max(e.abs()));
+        assert!(tail_max < 0.2, "tail error {tail_max}");
+    }
+}
+
+#[test]
+fn a_run_is_bit_identical_for_the_same_seed_and_differs_for_another() {
+    for kind in ControllerKind::ALL {
+        let a = simulate(&config(Preset::Nominal, 2, 11), kind).0;
+        let b = simulate(&config(Preset::Nominal, 2, 11), kind).0;
+        let c = simulate(&config(Preset::Nominal, 2, 12), kind).0;
+        assert!(a == b, "{kind:?}: same seed, different run");
+        assert!(a != c, "{kind:?}: the seed has no effect");
+    }
+}

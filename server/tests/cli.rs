@@ -1,0 +1,228 @@
+//! The `carpal` command line as a user meets it: the JSON contract and clear errors.
+
+use std::process::{Command, Output};
+
+fn carpal(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_carpal"))
+        .args(args)
+        .output()
+        .expect("carpal runs")
+}
+
+/// A bad invocation: non-zero exit, exactly one line on stderr that says `error:`, no panic,
+/// nothing on stdout.
+fn assert_clear_error(out: &Output, needle: &str) {
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success(), "must fail: {err}");
+    assert_eq!(err.trim_end().lines().count(), 1, "one line: {err:?}");
+    assert!(err.starts_with("error:"), "{err:?}");
+    assert!(err.contains(needle), "{err:?} should mention {needle:?}");
+    assert!(!err.contains("panicked"), "{err:?}");
+    assert!(out.stdout.is_empty());
+}
+
+fn temp_file(name: &str, text: &str) -> std::path::PathBuf {
+    let dir = std::env::temp_dir().join(format!("carpal-cli-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let p = dir.join(name);
+    std::fs::write(&p, text).unwrap();
+    p
+}
+
+#[test]
+fn simulate_json_has_the_contract_fields() {
+    let out = carpal(&[
+        "simulate",
+        "--group",
+        "1",
+        "--controller",
+        "pid",
+        "--duration",
+        "12",
+        "--json",
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).expect("one JSON object");
+    assert_eq!(v["controller"], "pid");
+    assert_eq!(v["group"], 1);
+    assert_eq!(v["duration_s"], 12.0);
+    assert_eq!(v["steps"], 12_000);
+    for j in ["FE", "AA", "PS"] {
+        for f in [
+            "e_m_deg",
+            "t_s_s",
+            "rmse_deg",
+            "band_deg",
+            "violations",
+            "max_abs_u_bar",
+        ] {
+            assert!(v["joints"][j][f].is_number(), "joints.{j}.{f} in {v}");
+        }
+    }
+    assert!(v["joints"]["FE"]["rmse_deg"].as_f64().unwrap() < 1.0);
+}
+
+#[test]
+fn simulate_writes_csv_and_svg() {
+    let dir = std::env::temp_dir().join(format!("carpal-out-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let (csv, svg) = (dir.join("t.csv"), dir.join("f.svg"));
+    let out = carpal(&[
+        "simulate",
+        "--group",
+        "2",
+        "--controller",
+        "dlfnn-ntsmc",
+        "--duration",
+        "3",
+        "--csv",
+        csv.to_str().unwrap(),
+        "--plot",
+        svg.to_str().unwrap(),
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let text = std::fs::read_to_string(&csv).unwrap();
+    let mut lines = text.lines();
+    let header = lines.next().unwrap();
+    assert!(header.starts_with("t_s,theta_d_deg_FE,theta_deg_FE,e1_deg_FE,e2_deg_s_FE,u_bar_FE"));
+    assert_eq!(header.split(',').count(), 1 + 3 * 6);
+    assert_eq!(lines.count(), 3000);
+    let svg = std::fs::read_to_string(&svg).unwrap();
+    assert!(svg.starts_with("<svg") && svg.contains("FE: e1"));
+}
+
+#[test]
+fn unknown_controller_is_a_clear_error() {
+    let out = carpal(&["simulate", "--group", "1", "--controller", "lqr"]);
+    assert_clear_error(&out, "lqr");
+}
+
+#[test]
+fn negative_duration_is_a_clear_error() {
+    let out = carpal(&[
+        "simulate",
+        "--group",
+        "1",
+        "--controller",
+        "pid",
+        "--duration",
+        "-5",
+    ]);
+    assert_clear_error(&out, "duration");
+}
+
+#[test]
+fn group_out_of_range_is_a_clear_error() {
+    let out = carpal(&["simulate", "--group", "4", "--controller", "pid"]);
+    assert_clear_error(&out, "4");
+}
+
+#[test]
+fn alpha_outside_one_two_is_a_clear_error() {
+    // Start from the file `carpal tune` would write, then break α.
+    let good = carpal(&["gains", "--preset", "default", "--json"]);
+    assert!(good.status.success());
+    let start = toml::to_string(&carpal_control::controllers::Gains::default_for(
+        carpal_control::controllers::ControllerKind::DlfnnNtsmc,
+    ))
+    .unwrap();
+    let bad = start.replace("alpha = ", "alpha = 2.5 #");
+    assert_ne!(bad, start);
+    let p = temp_file("alpha.toml", &bad);
+    let out = carpal(&[
+        "simulate",
+        "--group",
+        "1",
+        "--controller",
+        "dlfnn-ntsmc",
+        "--gains",
+        p.to_str().unwrap(),
+    ]);
+    assert_clear_error(&out, "alpha");
+    let out = carpal(&["gains", "--gains", p.to_str().unwrap()]);
+    assert_clear_error(&out, "alpha");
+}
+
+#[test]
+fn a_gains_file_that_does_not_parse_is_a_clear_error() {
+    let p = temp_file("broken.toml", "controller = \"pid\"\n[params\nkp = ");
+    let out = carpal(&[
+        "simulate",
+        "--group",
+        "1",
+        "--controller",
+        "pid",
+        "--gains",
+        p.to_str().unwrap(),
+    ]);
+    assert_clear_error(&out, "does not parse");
+    let p = temp_file(
+        "unknown.toml",
+        "controller = \"pid\"\n[params]\nkp = [1.0, 1.0, 1.0]\nki = [1.0, 1.0, 1.0]\nkd = [0.01, 0.01, 0.01]\ngain = 3\n",
+    );
+    let out = carpal(&[
+        "simulate",
+        "--group",
+        "1",
+        "--controller",
+        "pid",
+        "--gains",
+        p.to_str().unwrap(),
+    ]);
+    assert_clear_error(&out, "does not parse");
+    let out = carpal(&[
+        "simulate",
+        "--group",
+        "1",
+        "--controller",
+        "pid",
+        "--gains",
+        "/nonexistent/g.toml",
+    ]);
+    assert_clear_error(&out, "cannot read");
+}
+
+#[test]
+fn gains_file_for_another_controller_is_refused() {
+    let text = toml::to_string(&carpal_control::controllers::Gains::default_for(
+        carpal_control::controllers::ControllerKind::Pid,
+    ))
+    .unwrap();
+    let p = temp_file("pid.toml", &text);
+    let out = carpal(&[
+        "simulate",
+        "--group",
+        "1",
+        "--controller",
+        "do-ismc",
+        "--gains",
+        p.to_str().unwrap(),
+    ]);
+    assert_clear_error(&out, "is for pid");
+}
+
+#[test]
+fn gains_report_for_the_paper_preset() {
+    let out = carpal(&["gains", "--preset", "paper", "--json"]);
+    assert!(out.status.success());
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    for j in ["FE", "AA", "PS"] {
+        let r = &v["joints"][j];
+        // The paper's gains satisfy eq 35 but not eq 38; T1 runs into thousands of seconds.
+        assert!(r["continuity_residual"].as_f64().unwrap().abs() < 1e-6);
+        assert!((r["differentiability_residual"].as_f64().unwrap() + 9.48e-4).abs() < 1e-5);
+        assert!(r["t1_s"].as_f64().unwrap() > 1000.0);
+        assert!(r["t2_s"].as_f64().unwrap() > 1000.0);
+    }
+    // FE takes the paper's first k1 (2.8e-2), AA the second (1e-2): T1 differs.
+    assert!(v["joints"]["FE"]["t1_s"].as_f64() < v["joints"]["AA"]["t1_s"].as_f64());
+    assert_eq!(v["joints"]["AA"]["t1_s"], v["joints"]["PS"]["t1_s"]);
+}
