@@ -87,6 +87,12 @@ pub enum Command {
         #[arg(long, value_name = "FILE")]
         out: Option<PathBuf>,
     },
+    /// Print a plant preset as a parameter file (TOML) to edit and pass as --plant-file.
+    Plant {
+        /// The preset.
+        #[arg(long, value_enum, default_value = "nominal")]
+        preset: PlantArg,
+    },
     /// Check DLFNN-NTSMC parameters against the paper's conditions (eqs 35, 38) and bounds
     /// (eqs 39-40).
     Gains {
@@ -142,6 +148,16 @@ pub fn run(cli: Cli) -> Result<(), String> {
             gains,
             json,
         } => gains_cmd(preset, gains, json),
+        Command::Plant { preset } => {
+            let p = Preset::from(preset);
+            let text = toml::to_string(&p.params())
+                .map_err(|e| format!("cannot encode the plant: {e}"))?;
+            print!(
+                "# carpal plant --preset {} (docs/plant.md)\n{text}",
+                p.name()
+            );
+            Ok(())
+        }
     }
 }
 
@@ -168,7 +184,7 @@ fn simulate(
         }
         None => Gains::default_for(kind),
     };
-    let sim = exp.sim_config();
+    let sim = exp.sim_config()?;
     let run = run_one(&sim, &g)?;
     if let Some(path) = &csv {
         report::write_csv(path, &run.trace)?;
@@ -178,7 +194,7 @@ fn simulate(
             "Group {} — {} on the {} plant",
             exp.group,
             kind.title(),
-            Preset::from(exp.plant).name()
+            exp.plant_name()
         );
         report::write_svg(path, &title, &sim, &[&run])?;
     }
@@ -223,7 +239,7 @@ fn compare(
         .iter()
         .map(|p| load_gains(p))
         .collect::<Result<Vec<_>, _>>()?;
-    let sim = exp.sim_config();
+    let sim = exp.sim_config()?;
     let runs = ControllerKind::ALL
         .iter()
         .map(|&k| run_one(&sim, &gains_for(k, &files)))
@@ -243,7 +259,7 @@ fn compare(
         let title = format!(
             "Group {} — every controller on the {} plant (seed {})",
             exp.group,
-            Preset::from(exp.plant).name(),
+            exp.plant_name(),
             exp.seed
         );
         let refs: Vec<&Run> = runs.iter().collect();
@@ -256,7 +272,7 @@ fn compare(
         println!(
             "Group {} — {} plant, {} s, seed {}; bounds θ̄ = {}°, θ̄v = {}°/s on the {}; e1 from the {}",
             exp.group,
-            Preset::from(exp.plant).name(),
+            exp.plant_name(),
             exp.duration_s,
             exp.seed,
             exp.theta_max_deg,

@@ -2,7 +2,7 @@
 
 use carpal_control::controllers::{ControllerKind, Gains};
 use carpal_control::metrics::JointMetrics;
-use carpal_control::plant::Preset;
+use carpal_control::plant::{PlantParams, Preset};
 use carpal_control::sim::{SimConfig, Trace, run};
 use carpal_control::trajectory::Trajectory;
 use carpal_control::{BoundTarget, Bounds, JOINTS, PerJoint};
@@ -98,6 +98,10 @@ pub struct ExperimentArgs {
     /// Simulated plant preset.
     #[arg(long, value_enum, default_value = "nominal")]
     pub plant: PlantArg,
+    /// A plant parameter file (TOML, the fields of `PlantParams`, see docs/plant.md) instead of
+    /// the preset.
+    #[arg(long, value_name = "FILE", conflicts_with = "plant")]
+    pub plant_file: Option<std::path::PathBuf>,
     /// Length of the run (s).
     #[arg(long = "duration", value_parser = parse_duration, default_value = "60", allow_negative_numbers = true)]
     pub duration_s: f64,
@@ -116,11 +120,36 @@ pub struct ExperimentArgs {
 }
 
 impl ExperimentArgs {
+    /// The plant: the preset, or the parameter file.
+    pub fn plant_params(&self) -> Result<PlantParams, String> {
+        let Some(path) = &self.plant_file else {
+            return Ok(Preset::from(self.plant).params());
+        };
+        let text = std::fs::read_to_string(path)
+            .map_err(|e| format!("cannot read plant file {}: {e}", path.display()))?;
+        let p: PlantParams = toml::from_str(&text).map_err(|e| {
+            let msg = e.to_string();
+            let first = msg.lines().next().unwrap_or("parse error").to_owned();
+            format!("plant file {} does not parse: {first}", path.display())
+        })?;
+        p.validate()
+            .map_err(|e| format!("plant file {}: {e}", path.display()))?;
+        Ok(p)
+    }
+
+    /// The plant's name in reports.
+    pub fn plant_name(&self) -> String {
+        match &self.plant_file {
+            Some(p) => p.display().to_string(),
+            None => Preset::from(self.plant).name().to_owned(),
+        }
+    }
+
     /// The closed-loop experiment these arguments describe.
-    pub fn sim_config(&self) -> SimConfig {
+    pub fn sim_config(&self) -> Result<SimConfig, String> {
         let trajectory = Trajectory::group(self.group).expect("clap keeps the group in 1..=3");
-        SimConfig {
-            plant: Preset::from(self.plant).params(),
+        Ok(SimConfig {
+            plant: self.plant_params()?,
             disturbance: trajectory.default_disturbance(),
             trajectory,
             duration_s: self.duration_s,
@@ -133,7 +162,7 @@ impl ExperimentArgs {
                 theta_max_deg: [self.theta_max_deg; JOINTS],
                 theta_v_max_deg_s: [self.theta_v_max_deg_s; JOINTS],
             },
-        }
+        })
     }
 }
 
@@ -190,8 +219,8 @@ pub struct RunReport {
     pub controller: &'static str,
     /// Trajectory group.
     pub group: u8,
-    /// Plant preset.
-    pub plant: &'static str,
+    /// Plant preset (or parameter file).
+    pub plant: String,
     /// Length (s).
     pub duration_s: f64,
     /// Control periods run.
@@ -234,7 +263,7 @@ impl Run {
         RunReport {
             controller: self.kind.name(),
             group: args.group,
-            plant: Preset::from(args.plant).name(),
+            plant: args.plant_name(),
             duration_s: sim.duration_s,
             steps: self.trace.len(),
             seed: sim.seed,

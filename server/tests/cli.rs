@@ -226,3 +226,38 @@ fn gains_report_for_the_paper_preset() {
     assert!(v["joints"]["FE"]["t1_s"].as_f64() < v["joints"]["AA"]["t1_s"].as_f64());
     assert_eq!(v["joints"]["AA"]["t1_s"], v["joints"]["PS"]["t1_s"]);
 }
+
+#[test]
+fn a_printed_plant_file_reproduces_the_preset_exactly() {
+    let out = carpal(&["plant", "--preset", "nominal"]);
+    assert!(out.status.success());
+    let p = temp_file("nominal.toml", &String::from_utf8(out.stdout).unwrap());
+    let args = [
+        "simulate",
+        "--group",
+        "2",
+        "--controller",
+        "do-ismc",
+        "--duration",
+        "11",
+        "--json",
+    ];
+    let from_preset = carpal(&args);
+    let mut with_file = args.to_vec();
+    with_file.extend(["--plant-file", p.to_str().unwrap()]);
+    let from_file = carpal(&with_file);
+    let a: serde_json::Value = serde_json::from_slice(&from_preset.stdout).unwrap();
+    let b: serde_json::Value = serde_json::from_slice(&from_file.stdout).unwrap();
+    assert_eq!(a["joints"], b["joints"]);
+    let bad = temp_file("bad-plant.toml", "dt_s = -1\n");
+    let out = carpal(&[
+        "simulate",
+        "--group",
+        "1",
+        "--controller",
+        "pid",
+        "--plant-file",
+        bad.to_str().unwrap(),
+    ]);
+    assert_clear_error(&out, "plant file");
+}
