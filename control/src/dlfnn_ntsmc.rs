@@ -194,9 +194,38 @@ impl DlfnnNtsmcParams {
 }
 
 impl Default for DlfnnNtsmcParams {
-    /// The tuned defaults (`carpal tune --controller dlfnn-ntsmc`, docs/tuning.md).
+    /// The tuned defaults: `carpal tune --controller dlfnn-ntsmc --budget 1000` (search seed 1)
+    /// from [`DlfnnNtsmcParams::tuning_start`], docs/tuning.md. â follows eq 35.
     fn default() -> Self {
-        Self::tuning_start()
+        let start = Self::tuning_start();
+        let mut surface = SurfaceParams {
+            a: 11.156119737271533,
+            b: 5.736459615937698,
+            b_hat: 1.5477786164897467,
+            alpha: 1.4432134722185699,
+            beta: 1.1323131285573758,
+            l_deg: 0.31707293640628964,
+            ..start.surface
+        };
+        surface.a_hat = surface.continuous_a_hat();
+        DlfnnNtsmcParams {
+            surface,
+            k1: [7.042303614013217; JOINTS],
+            k2: [84.22099956215254; JOINTS],
+            k3: [13.439069185628576; JOINTS],
+            kp: 0.04842307883259184,
+            kv: 0.006123986094141643,
+            dlfnn: DlfnnParams {
+                width_theta_deg: 24.185550600943298,
+                width_omega_deg_s: 36.565414106971865,
+                eta_f: 0.00007491941115275464,
+                eta_r1: 0.00005271937619373208,
+                eta_r2: 0.00005271937619373208,
+                eta_w: 0.0034388343569221316,
+                ..start.dlfnn
+            },
+            ..start
+        }
     }
 }
 

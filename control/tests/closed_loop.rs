@@ -67,3 +67,35 @@ fn a_run_is_bit_identical_for_the_same_seed_and_differs_for_another() {
         assert!(a != c, "{kind:?}: the seed has no effect");
     }
 }
+
+/// The goal on the nominal plant, as far as it holds (docs/reproduction.md has the
+/// whole comparison, including where DLFNN-NTSMC does not win).
+#[test]
+fn dlfnn_ntsmc_on_the_nominal_plant_groups_1_to_3() {
+    for group in 1..=3 {
+        let cfg = config(Preset::Nominal, group, 2026);
+        let (trace, m) = simulate(&cfg, ControllerKind::DlfnnNtsmc);
+        let (_, rbf) = simulate(&cfg, ControllerKind::RbfnnSmc);
+        for j in 0..2 {
+            assert!(m[j].rmse_deg <= 0.2, "group {group} joint {j}: {:?}", m[j]);
+            assert!(
+                m[j].rmse_deg < rbf[j].rmse_deg,
+                "group {group} joint {j}: RMSE {} vs RBFNN-SMC {}",
+                m[j].rmse_deg,
+                rbf[j].rmse_deg
+            );
+            // Inside the bounds except at the edges of the disturbance pulse, where the
+            // plant's dead time makes a rate-error excursion unavoidable (docs/reproduction.md).
+            let s = &trace.joints[j];
+            for k in 0..trace.len() {
+                let t = k as f64 * trace.dt_s;
+                let out = s.e1_deg[k].abs() >= 5.0 || s.e2_deg_s[k].abs() >= 10.0;
+                let at_pulse_edge = (41.5..41.8).contains(&t) || (42.5..42.8).contains(&t);
+                assert!(!out || at_pulse_edge, "group {group} joint {j}: outside at t = {t}");
+            }
+        }
+        if group == 1 {
+            assert!(m.iter().all(|jm| jm.violations == 0), "{m:?}");
+        }
+    }
+}

@@ -72,7 +72,7 @@ pub enum Command {
         #[arg(long, value_enum)]
         controller: ControllerArg,
         /// Number of closed-loop evaluations.
-        #[arg(long, default_value_t = 400, value_parser = clap::value_parser!(u64).range(1..=100_000))]
+        #[arg(long, default_value_t = 1000, value_parser = clap::value_parser!(u64).range(1..=100_000))]
         budget: u64,
         /// Simulated plant preset.
         #[arg(long, value_enum, default_value = "nominal")]

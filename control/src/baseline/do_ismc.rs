@@ -55,7 +55,7 @@ impl DoIsmcParams {
             observer_gain_l: [2.0; JOINTS],
             k: [0.01; JOINTS],
             d_m: [1.5e-3; JOINTS],
-            ..Self::default()
+            ..Self::tuning_start()
         }
     }
 
@@ -105,9 +105,18 @@ impl DoIsmcParams {
 }
 
 impl Default for DoIsmcParams {
-    /// The tuned defaults (`carpal tune`, docs/tuning.md).
+    /// The tuned defaults: `carpal tune --controller do-ismc --budget 1000` (search seed 1)
+    /// from [`DoIsmcParams::tuning_start`], docs/tuning.md.
     fn default() -> Self {
-        Self::tuning_start()
+        Self {
+            lambda1: [6.956593813097; JOINTS],
+            lambda2: [10.755204231462196; JOINTS],
+            observer_gain_l: [12.296820325753131; JOINTS],
+            k: [296.41829299813037; JOINTS],
+            d_m: [158.72007422401535; JOINTS],
+            phi: [1.1242718818600028; JOINTS],
+            ..Self::tuning_start()
+        }
     }
 }
 
@@ -255,12 +264,12 @@ mod tests {
     use super::*;
 
     fn ctl() -> DoIsmc {
-        DoIsmc::new(DoIsmcParams::default(), setup())
+        DoIsmc::new(DoIsmcParams::tuning_start(), setup())
     }
 
     #[test]
     fn defaults_and_paper_values_validate() {
-        assert_eq!(DoIsmcParams::default().validate_for(&setup()), Ok(()));
+        assert_eq!(DoIsmcParams::tuning_start().validate_for(&setup()), Ok(()));
         assert_eq!(DoIsmcParams::paper().validate_for(&setup()), Ok(()));
         assert_eq!(DoIsmcParams::paper().k, [0.01; JOINTS]);
         assert_eq!(DoIsmcParams::paper().observer_gain_l, [2.0; JOINTS]);
@@ -278,7 +287,7 @@ mod tests {
         }
         let lpf = DoIsmcParams {
             observer_lpf_tau_s: [0.005; JOINTS],
-            ..Default::default()
+            ..DoIsmcParams::tuning_start()
         };
         let mut c = DoIsmc::new(lpf, setup());
         let r = run(&mut c, &mut Plant::ideal(), 20.0, 5.0, |t| {
@@ -291,7 +300,7 @@ mod tests {
         );
         let blind = DoIsmcParams {
             observer_gain_l: [1e-6; JOINTS],
-            ..Default::default()
+            ..DoIsmcParams::tuning_start()
         };
         let mut c = DoIsmc::new(blind, setup());
         let r0 = run(&mut c, &mut Plant::ideal(), 20.0, 5.0, |t| {
@@ -428,13 +437,13 @@ mod tests {
             ("phi", |p| p.phi[0] = 0.0),
         ];
         for (field, edit) in cases {
-            let mut p = DoIsmcParams::default();
+            let mut p = DoIsmcParams::tuning_start();
             edit(&mut p);
             let msg = p.validate().unwrap_err();
             assert!(msg.starts_with(&format!("{field} for ")), "{field}: {msg}");
             assert!(!msg.contains('\n'));
         }
-        let mut p = DoIsmcParams::default();
+        let mut p = DoIsmcParams::tuning_start();
         p.observer_gain_l[1] = 2000.0;
         assert!(
             p.validate_for(&setup())

@@ -57,9 +57,14 @@ impl PidParams {
 }
 
 impl Default for PidParams {
-    /// The tuned defaults (`carpal tune`, docs/tuning.md).
+    /// The tuned defaults: `carpal tune --controller pid --budget 1000` (search seed 1) from
+    /// [`PidParams::tuning_start`], docs/tuning.md.
     fn default() -> Self {
-        Self::tuning_start()
+        Self {
+            kp: [0.3290491027950478; JOINTS],
+            ki: [7.04162081477837; JOINTS],
+            kd: [0.03282730115185661; JOINTS],
+        }
     }
 }
 
@@ -133,12 +138,12 @@ mod tests {
     use super::*;
 
     fn ctl() -> Pid {
-        Pid::new(PidParams::default(), setup())
+        Pid::new(PidParams::tuning_start(), setup())
     }
 
     #[test]
     fn default_validates() {
-        assert_eq!(PidParams::default().validate_for(&setup()), Ok(()));
+        assert_eq!(PidParams::tuning_start().validate_for(&setup()), Ok(()));
     }
 
     #[test]
@@ -155,7 +160,7 @@ mod tests {
         assert_eq!(r.last.s_deg_s, [0.0; JOINTS]);
         let p_only = PidParams {
             ki: [0.0; JOINTS],
-            ..Default::default()
+            ..PidParams::tuning_start()
         };
         let mut c = Pid::new(p_only, setup());
         let r0 = run(&mut c, &mut Plant::ideal(), 20.0, 5.0, |t| {
@@ -258,7 +263,7 @@ mod tests {
             ("kd", |p| p.kd[0] = f64::INFINITY),
         ];
         for (field, edit) in cases {
-            let mut p = PidParams::default();
+            let mut p = PidParams::tuning_start();
             edit(&mut p);
             let msg = p.validate().unwrap_err();
             assert!(msg.starts_with(&format!("{field} for ")), "{field}: {msg}");
@@ -267,7 +272,7 @@ mod tests {
         let mut s = setup();
         s.dt_s = 0.0;
         assert!(
-            PidParams::default()
+            PidParams::tuning_start()
                 .validate_for(&s)
                 .unwrap_err()
                 .contains("dt_s")

@@ -63,7 +63,7 @@ impl RbfnnSmcParams {
             a_d: [8e-3; JOINTS],
             boundary_l: [0.1; JOINTS],
             width_delta: 10.0,
-            ..Self::default()
+            ..Self::tuning_start()
         }
     }
 
@@ -126,9 +126,19 @@ impl RbfnnSmcParams {
 }
 
 impl Default for RbfnnSmcParams {
-    /// The tuned defaults (`carpal tune`, docs/tuning.md).
+    /// The tuned defaults: `carpal tune --controller rbfnn-smc --budget 1000` (search seed 1)
+    /// from [`RbfnnSmcParams::tuning_start`], docs/tuning.md.
     fn default() -> Self {
-        Self::tuning_start()
+        Self {
+            lambda: [8.53353079858122; JOINTS],
+            gamma: [0.03917969721645994; JOINTS],
+            k_s: [275.90286942007293; JOINTS],
+            eps_n: [59.06606214339238; JOINTS],
+            a_d: [1.5123904014151668; JOINTS],
+            boundary_l: [2.9384494526800315; JOINTS],
+            width_delta: 39.452608080306376,
+            ..Self::tuning_start()
+        }
     }
 }
 
@@ -236,12 +246,12 @@ mod tests {
     use super::*;
 
     fn ctl() -> RbfnnSmc {
-        RbfnnSmc::new(RbfnnSmcParams::default(), setup())
+        RbfnnSmc::new(RbfnnSmcParams::tuning_start(), setup())
     }
 
     #[test]
     fn defaults_and_paper_values_validate() {
-        assert_eq!(RbfnnSmcParams::default().validate_for(&setup()), Ok(()));
+        assert_eq!(RbfnnSmcParams::tuning_start().validate_for(&setup()), Ok(()));
         assert_eq!(RbfnnSmcParams::paper().validate_for(&setup()), Ok(()));
         assert_eq!(RbfnnSmcParams::paper().gamma, [5e-3; JOINTS]);
         assert_eq!(RbfnnSmcParams::paper().lambda, [200.0; JOINTS]);
@@ -259,7 +269,7 @@ mod tests {
         }
         let slow = RbfnnSmcParams {
             gamma: [1e-6; JOINTS],
-            ..Default::default()
+            ..RbfnnSmcParams::tuning_start()
         };
         let mut c = RbfnnSmc::new(slow, setup());
         let r0 = run(&mut c, &mut Plant::ideal(), 20.0, 5.0, |t| {
@@ -394,13 +404,13 @@ mod tests {
             ("centre_span_deg[1]", |p| p.centre_span_deg[1] = -3.0),
         ];
         for (field, edit) in cases {
-            let mut p = RbfnnSmcParams::default();
+            let mut p = RbfnnSmcParams::tuning_start();
             edit(&mut p);
             let msg = p.validate().unwrap_err();
             assert!(msg.starts_with(field), "{field}: {msg}");
             assert!(!msg.contains('\n'));
         }
-        let mut p = RbfnnSmcParams::default();
+        let mut p = RbfnnSmcParams::tuning_start();
         p.gamma[0] = 1e3;
         p.a_d[0] = 10.0;
         assert!(
@@ -411,7 +421,7 @@ mod tests {
         let mut s = setup();
         s.m_star_deg_s2_per_bar[1] = 0.0;
         assert!(
-            RbfnnSmcParams::default()
+            RbfnnSmcParams::tuning_start()
                 .validate_for(&s)
                 .unwrap_err()
                 .contains("m_star")
