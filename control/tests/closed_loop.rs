@@ -91,7 +91,10 @@ fn dlfnn_ntsmc_on_the_nominal_plant_groups_1_to_3() {
                 let t = k as f64 * trace.dt_s;
                 let out = s.e1_deg[k].abs() >= 5.0 || s.e2_deg_s[k].abs() >= 10.0;
                 let at_pulse_edge = (41.5..41.8).contains(&t) || (42.5..42.8).contains(&t);
-                assert!(!out || at_pulse_edge, "group {group} joint {j}: outside at t = {t}");
+                assert!(
+                    !out || at_pulse_edge,
+                    "group {group} joint {j}: outside at t = {t}"
+                );
             }
         }
         if group == 1 {

@@ -251,7 +251,10 @@ mod tests {
 
     #[test]
     fn defaults_and_paper_values_validate() {
-        assert_eq!(RbfnnSmcParams::tuning_start().validate_for(&setup()), Ok(()));
+        assert_eq!(
+            RbfnnSmcParams::tuning_start().validate_for(&setup()),
+            Ok(())
+        );
         assert_eq!(RbfnnSmcParams::paper().validate_for(&setup()), Ok(()));
         assert_eq!(RbfnnSmcParams::paper().gamma, [5e-3; JOINTS]);
         assert_eq!(RbfnnSmcParams::paper().lambda, [200.0; JOINTS]);
