@@ -123,6 +123,22 @@ mod tests {
     }
 
     #[test]
+    fn series_and_expm1_agree_at_the_switch() {
+        for q in [
+            1e-12f64,
+            1e-6,
+            1e-3,
+            0.009_999_999,
+            0.01,
+            0.010_000_001,
+            0.5,
+        ] {
+            let exact = q.exp_m1() / q;
+            assert!((expm1_over(q) - exact).abs() <= 4e-16 * exact, "q = {q}");
+        }
+    }
+
+    #[test]
     fn is_even_and_increasing_in_x() {
         let mut prev = -1.0;
         for i in 0..500 {

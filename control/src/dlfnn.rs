@@ -80,7 +80,8 @@ pub struct Dlfnn {
     centres: [[f64; MF]; 2],
     /// (min, max) of each input's centres.
     span: [(f64, f64); 2],
-    widths: [f64; 2],
+    /// 1/b² per input.
+    inv_b2: [f64; 2],
     /// Output weights as a matrix: W[(k, j)] = w_n with n = 11k + j, so Y4 = μ1ᵀ·W·μ2.
     w: SMatrix<f64, MF, MF>,
     wf: [f64; 2],
@@ -93,6 +94,8 @@ pub struct Dlfnn {
     mu: [SVector<f64, MF>; 2],
     /// A = W·μ2 (A_k = Σ_j w_kj μ_2j) of the last forward pass.
     a: SVector<f64, MF>,
+    /// B = Wᵀ·μ1 (B_j = Σ_k w_kj μ_1k) of the last forward pass.
+    b: SVector<f64, MF>,
     y4: f64,
 }
 
@@ -121,7 +124,7 @@ impl Dlfnn {
                         (lo.min(v), hi.max(v))
                     })
             }),
-            widths: [p.width_theta_deg, p.width_omega_deg_s],
+            inv_b2: [p.width_theta_deg, p.width_omega_deg_s].map(|b| 1.0 / (b * b)),
             w: SMatrix::zeros(),
             wf: [0.0; 2],
             wr: [[0.0; MF]; 2],
@@ -131,6 +134,7 @@ impl Dlfnn {
             z: [[0.0; MF]; 2],
             mu: [SVector::zeros(); 2],
             a: SVector::zeros(),
+            b: SVector::zeros(),
             y4: 0.0,
         };
         n.reset();
@@ -148,6 +152,7 @@ impl Dlfnn {
         self.z = [[0.0; MF]; 2];
         self.mu = [SVector::zeros(); 2];
         self.a.fill(0.0);
+        self.b.fill(0.0);
         self.y4 = 0.0;
     }
 
@@ -175,16 +180,26 @@ impl Dlfnn {
         self.x = x;
         for m in 0..2 {
             let (y1, _) = self.layer1(x[m], self.wf[m]);
-            let b2 = self.widths[m] * self.widths[m];
+            let inv_b2 = self.inv_b2[m];
             for k in 0..MF {
                 let z = y1 + self.wr[m][k] * self.mu_prev[m][k] - self.centres[m][k];
                 self.z[m][k] = z;
-                self.mu[m][k] = (-z * z / b2).exp();
+                self.mu[m][k] = (-z * z * inv_b2).exp();
             }
         }
-        // Layers 3-4: Y4 = Σ_n w_n φ_n = Σ_k μ_1k Σ_j w_kj μ_2j = μ1ᵀ·(W·μ2).
-        self.a = self.w * self.mu[1];
-        self.y4 = self.mu[0].dot(&self.a);
+        // Layers 3-4: Y4 = Σ_n w_n φ_n = Σ_k μ_1k Σ_j w_kj μ_2j = μ1ᵀ·(W·μ2). One pass over W
+        // (column-major: column j holds w_kj, k = 0..10) gives A = W·μ2 and B = Wᵀ·μ1 together.
+        let (mu1, mu2) = (&self.mu[0], &self.mu[1]);
+        self.a.fill(0.0);
+        for (j, col) in self.w.column_iter().enumerate() {
+            let mut bj = 0.0;
+            for k in 0..MF {
+                self.a[k] += col[k] * mu2[j];
+                bj += col[k] * mu1[k];
+            }
+            self.b[j] = bj;
+        }
+        self.y4 = mu1.dot(&self.a);
         self.y4
     }
 
@@ -195,17 +210,17 @@ impl Dlfnn {
 
     /// Closed-form gradients of Y4 with respect to w_f, w_r1, w_r2 at the last forward pass.
     pub fn feedback_gradient(&self) -> FeedbackGradient {
-        // A = W·μ2 (kept from the forward pass), B = Wᵀ·μ1.
-        let sums = [self.a, self.w.tr_mul(&self.mu[0])];
+        // A = W·μ2 and B = Wᵀ·μ1, kept from the forward pass.
+        let sums = [self.a, self.b];
         let mut g = FeedbackGradient {
             wf: [0.0; 2],
             wr: [[0.0; MF]; 2],
         };
         for m in 0..2 {
             let (_, dy1_dwf) = self.layer1(self.x[m], self.wf[m]);
-            let b2 = self.widths[m] * self.widths[m];
+            let c = -2.0 * self.inv_b2[m];
             for k in 0..MF {
-                let dmu_dz = -2.0 * self.z[m][k] / b2 * self.mu[m][k];
+                let dmu_dz = c * self.z[m][k] * self.mu[m][k];
                 g.wf[m] += dmu_dz * dy1_dwf * sums[m][k];
                 g.wr[m][k] = dmu_dz * self.mu_prev[m][k] * sums[m][k];
             }
@@ -242,10 +257,9 @@ impl Dlfnn {
         let mut mu = [[0.0; MF]; 2];
         for m in 0..2 {
             let (y1, _) = self.layer1(x[m], wf[m]);
-            let b2 = self.widths[m] * self.widths[m];
             for k in 0..MF {
                 let z = y1 + wr[m][k] * self.mu_prev[m][k] - self.centres[m][k];
-                mu[m][k] = (-z * z / b2).exp();
+                mu[m][k] = (-z * z * self.inv_b2[m]).exp();
             }
         }
         let mut y = 0.0;

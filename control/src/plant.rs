@@ -246,7 +246,7 @@ impl PlantParams {
                 rate_noise_deg_s: 0.2,
             },
             dt_s: 0.001,
-            substeps: 4,
+            substeps: 2,
         }
     }
 
@@ -396,6 +396,8 @@ pub struct Plant {
     imu_line: [(PerJoint<f64>, PerJoint<f64>); MAX_IMU_LATENCY_STEPS],
     imu_latency_steps: usize,
     imu_every: u64,
+    /// 1 − e^(−dt/τ) of the pressure lag.
+    lag: f64,
     measurement: Measurement,
     vented: bool,
     step: u64,
@@ -422,6 +424,11 @@ impl Plant {
             imu_line: [([0.0; JOINTS], [0.0; JOINTS]); MAX_IMU_LATENCY_STEPS],
             imu_latency_steps: imu_latency_steps.min(MAX_IMU_LATENCY_STEPS - 1),
             imu_every,
+            lag: if p.valve.tau_s > 0.0 {
+                1.0 - (-p.dt_s / p.valve.tau_s).exp()
+            } else {
+                1.0
+            },
             measurement: Measurement::default(),
             vented: false,
             step: 0,
@@ -483,11 +490,7 @@ impl Plant {
         });
         let delayed =
             self.delay_line[(slot + MAX_DELAY_STEPS - self.delay_steps) % MAX_DELAY_STEPS];
-        let lag = if p.valve.tau_s > 0.0 {
-            1.0 - (-p.dt_s / p.valve.tau_s).exp()
-        } else {
-            1.0
-        };
+        let lag = self.lag;
         for j in 0..JOINTS {
             let (ca, cb) = if self.vented {
                 (p.valve.p_min_bar, p.valve.p_min_bar)
@@ -515,9 +518,10 @@ impl Plant {
         // Mechanics, semi-implicit Euler on sub-steps.
         let h = p.dt_s / p.substeps as f64;
         for _ in 0..p.substeps {
+            let sc = self.theta.map(f64::sin_cos);
             let mut tm = [0.0; JOINTS];
             for (j, tmj) in tm.iter_mut().enumerate() {
-                *tmj = self.muscle_torque(j, pe_a[j], pe_b[j], creep);
+                *tmj = self.muscle_torque(j, sc[j], pe_a[j], pe_b[j], creep);
             }
             let c = p.coupling_fe_aa;
             let coupled = [tm[0] + c * tm[1], tm[1] + c * tm[0], tm[2]];
@@ -545,15 +549,16 @@ impl Plant {
         self.sample_imu();
     }
 
-    /// Net torque of joint `j`'s muscle pair (N·m) at effective pressures `pa`, `pb` (bar).
-    fn muscle_torque(&self, j: usize, pa: f64, pb: f64, creep: f64) -> f64 {
+    /// Net torque of joint `j`'s muscle pair (N·m) at effective pressures `pa`, `pb` (bar),
+    /// given (sin θ, cos θ).
+    fn muscle_torque(&self, j: usize, (sin, cos): (f64, f64), pa: f64, pb: f64, creep: f64) -> f64 {
         let m = &self.p.muscle;
         let jp = &self.p.joints[j];
         let (th, om) = (self.theta[j], self.omega[j]);
         let (s, ds) = if jp.pulley {
             (jp.r_m * th, jp.r_m * om)
         } else {
-            (jp.r_m * th.sin(), jp.r_m * th.cos() * om)
+            (jp.r_m * sin, jp.r_m * cos * om)
         };
         let x0 = m.x0_mm * 1e-3;
         let force = |p: f64, x: f64, xd: f64| {
@@ -568,7 +573,7 @@ impl Plant {
         };
         let fa = force(pa, x0 + s, ds);
         let fb = force(pb, x0 - s, -ds);
-        let arm = if jp.pulley { jp.r_m } else { jp.r_m * th.cos() };
+        let arm = if jp.pulley { jp.r_m } else { jp.r_m * cos };
         (fa - fb) * arm
     }
 

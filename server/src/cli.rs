@@ -105,6 +105,13 @@ pub enum Command {
         /// Print JSON.
         #[arg(long)]
         json: bool,
+        /// Print the parameter set as a gains file (TOML) instead of checking it; with
+        /// --controller, any controller's preset.
+        #[arg(long, conflicts_with = "json")]
+        toml: bool,
+        /// The controller whose preset --toml prints.
+        #[arg(long, value_enum, default_value = "dlfnn-ntsmc", requires = "toml")]
+        controller: ControllerArg,
     },
 }
 
@@ -146,7 +153,23 @@ pub fn run(cli: Cli) -> Result<(), String> {
         Command::Gains {
             preset,
             gains,
+            toml: true,
+            controller,
+            ..
+        } => {
+            let g = match gains {
+                Some(p) => load_gains(&p)?,
+                None => Gains::preset(controller.into(), gain_preset(preset)),
+            };
+            let text = toml::to_string(&g).map_err(|e| format!("cannot encode the gains: {e}"))?;
+            print!("{text}");
+            Ok(())
+        }
+        Command::Gains {
+            preset,
+            gains,
             json,
+            ..
         } => gains_cmd(preset, gains, json),
         Command::Plant { preset } => {
             let p = Preset::from(preset);
@@ -372,10 +395,7 @@ fn gains_cmd(preset: PresetArg, file: Option<PathBuf>, json: bool) -> Result<(),
     let (name, g) = match file {
         Some(p) => (p.display().to_string(), load_gains(&p)?),
         None => {
-            let pr = match preset {
-                PresetArg::Paper => GainPreset::Paper,
-                PresetArg::Default => GainPreset::Default,
-            };
+            let pr = gain_preset(preset);
             let name = match preset {
                 PresetArg::Paper => "paper",
                 PresetArg::Default => "default",
@@ -447,6 +467,13 @@ fn gains_cmd(preset: PresetArg, file: Option<PathBuf>, json: bool) -> Result<(),
         );
     }
     Ok(())
+}
+
+fn gain_preset(p: PresetArg) -> GainPreset {
+    match p {
+        PresetArg::Paper => GainPreset::Paper,
+        PresetArg::Default => GainPreset::Default,
+    }
 }
 
 fn yes(b: bool) -> &'static str {
