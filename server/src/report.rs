@@ -111,7 +111,7 @@ fn draw_svg(
         let (lo, hi) = range(&series, 0.05);
         let mut c = ChartBuilder::on(&cells[col])
             .caption(format!("{name}: θd and θ (deg)"), ("sans-serif", 16))
-            .margin(8)
+            .margin(12)
             .x_label_area_size(28)
             .y_label_area_size(48)
             .build_cartesian_2d(0.0..t_end, lo..hi)?;
@@ -119,7 +119,8 @@ fn draw_svg(
         c.draw_series(LineSeries::new(decimated(theta_d, dt), RED.stroke_width(2)))?
             .label("θd")
             .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 18, y)], RED));
-        for r in runs {
+        // The first run (the paper's controller) is drawn last, on top.
+        for r in runs.iter().rev() {
             let col = colour(r.kind);
             c.draw_series(LineSeries::new(
                 decimated(&r.trace.joints[j].theta_deg, dt),
@@ -129,6 +130,7 @@ fn draw_svg(
             .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 18, y)], col));
         }
         c.configure_series_labels()
+            .position(SeriesLabelPosition::LowerRight)
             .background_style(WHITE.mix(0.8))
             .border_style(BLACK)
             .draw()?;
@@ -138,27 +140,35 @@ fn draw_svg(
             .iter()
             .map(|r| r.trace.joints[j].e1_deg.as_slice())
             .collect();
+        // Zoom on the errors; draw the bounds when they fall inside the view.
         let (elo, ehi) = range(&errs, 0.05);
+        let half = elo.abs().max(ehi.abs());
+        let (elo, ehi) = (-half, half);
         let on_errors = sim.bounds.target == carpal_control::BoundTarget::Error;
-        let (elo, ehi) = if on_errors {
-            (elo.min(-bound * 1.1), ehi.max(bound * 1.1))
+        let bound_note = if on_errors && bound > half {
+            format!(" — bounds ±{bound}° outside the view")
+        } else if on_errors {
+            format!(" — bounds ±{bound}°")
         } else {
-            (elo, ehi)
+            String::new()
         };
         let mut c = ChartBuilder::on(&cells[2 + col])
-            .caption(format!("{name}: e1 = θ − θd (deg)"), ("sans-serif", 16))
-            .margin(8)
+            .caption(
+                format!("{name}: e1 = θ − θd (deg){bound_note}"),
+                ("sans-serif", 16),
+            )
+            .margin(12)
             .x_label_area_size(28)
             .y_label_area_size(48)
             .build_cartesian_2d(0.0..t_end, elo..ehi)?;
         c.configure_mesh().x_desc("t (s)").y_desc("deg").draw()?;
-        for r in runs {
+        for r in runs.iter().rev() {
             c.draw_series(LineSeries::new(
                 decimated(&r.trace.joints[j].e1_deg, dt),
                 colour(r.kind).stroke_width(1),
             ))?;
         }
-        if on_errors {
+        if on_errors && bound <= half {
             for b in [bound, -bound] {
                 c.draw_series(LineSeries::new(
                     [(0.0, b), (t_end, b)],
@@ -174,12 +184,12 @@ fn draw_svg(
         let (ulo, uhi) = range(&us, 0.05);
         let mut c = ChartBuilder::on(&cells[4 + col])
             .caption(format!("{name}: u = ΔP (bar)"), ("sans-serif", 16))
-            .margin(8)
+            .margin(12)
             .x_label_area_size(28)
             .y_label_area_size(48)
             .build_cartesian_2d(0.0..t_end, ulo..uhi)?;
         c.configure_mesh().x_desc("t (s)").y_desc("bar").draw()?;
-        for r in runs {
+        for r in runs.iter().rev() {
             c.draw_series(LineSeries::new(
                 decimated(&r.trace.joints[j].u_bar, dt),
                 colour(r.kind).stroke_width(1),
