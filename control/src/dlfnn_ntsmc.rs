@@ -40,15 +40,7 @@ impl DlfnnNtsmcParams {
     /// gives two diagonal values, FE takes the first and AA the second; PS takes AA's.
     pub fn paper() -> Self {
         DlfnnNtsmcParams {
-            surface: SurfaceParams {
-                a: 1e-3,
-                b: 1e-3,
-                a_hat: 1.975e-3,
-                b_hat: 1e-3,
-                alpha: 1.5,
-                beta: 1.2,
-                l_deg: 0.2,
-            },
+            surface: SurfaceParams::PAPER,
             k1: [2.8e-2, 1e-2, 1e-2],
             k2: [1e-3; JOINTS],
             k3: [1e-2; JOINTS],
@@ -199,29 +191,29 @@ impl Default for DlfnnNtsmcParams {
     fn default() -> Self {
         let start = Self::tuning_start();
         let mut surface = SurfaceParams {
-            a: 11.156119737271533,
-            b: 5.736459615937698,
-            b_hat: 1.5477786164897467,
-            alpha: 1.4432134722185699,
-            beta: 1.1323131285573758,
-            l_deg: 0.31707293640628964,
+            a: 11.892163586292595,
+            b: 3.8333068398094734,
+            b_hat: 1.8613651761345582,
+            alpha: 1.3859964372737914,
+            beta: 1.1319843301662054,
+            l_deg: 0.28330722296813776,
             ..start.surface
         };
         surface.a_hat = surface.continuous_a_hat();
         DlfnnNtsmcParams {
             surface,
-            k1: [7.042303614013217; JOINTS],
-            k2: [84.22099956215254; JOINTS],
-            k3: [13.439069185628576; JOINTS],
-            kp: 0.04842307883259184,
-            kv: 0.006123986094141643,
+            k1: [6.326132823206462; JOINTS],
+            k2: [51.89314600896258; JOINTS],
+            k3: [18.875806328211812; JOINTS],
+            kp: 0.07487894048400312,
+            kv: 0.006831433350005005,
             dlfnn: DlfnnParams {
-                width_theta_deg: 24.185550600943298,
-                width_omega_deg_s: 36.565414106971865,
-                eta_f: 0.00007491941115275464,
-                eta_r1: 0.00005271937619373208,
-                eta_r2: 0.00005271937619373208,
-                eta_w: 0.0034388343569221316,
+                width_theta_deg: 27.756760519798245,
+                width_omega_deg_s: 60.935988402515726,
+                eta_f: 3.488221173203228e-05,
+                eta_r1: 3.972314526382583e-05,
+                eta_r2: 3.972314526382583e-05,
+                eta_w: 0.0034537492392215964,
                 ..start.dlfnn
             },
             ..start

@@ -151,15 +151,7 @@ mod tests {
     use super::*;
 
     fn paper_surface() -> SurfaceParams {
-        SurfaceParams {
-            a: 1e-3,
-            b: 1e-3,
-            a_hat: 1.975e-3,
-            b_hat: 1e-3,
-            alpha: 1.5,
-            beta: 1.2,
-            l_deg: 0.2,
-        }
+        SurfaceParams::PAPER
     }
 
     const PAPER_FE: ReachingGains = ReachingGains {

@@ -42,6 +42,18 @@ pub struct SurfaceParams {
 }
 
 impl SurfaceParams {
+    /// The paper's Group 1 surface (a = b = 1e-3, â = 1.975e-3, b̂ = 1e-3, α = 1.5, β = 1.2,
+    /// l = 0.2), in its own plant units.
+    pub const PAPER: SurfaceParams = SurfaceParams {
+        a: 1e-3,
+        b: 1e-3,
+        a_hat: 1.975e-3,
+        b_hat: 1e-3,
+        alpha: 1.5,
+        beta: 1.2,
+        l_deg: 0.2,
+    };
+
     /// The â that makes s continuous at |e1| = l (eq 35), given the other parameters.
     pub fn continuous_a_hat(&self) -> f64 {
         let l = self.l_deg;
@@ -117,15 +129,7 @@ mod tests {
     use super::*;
 
     fn paper() -> SurfaceParams {
-        SurfaceParams {
-            a: 1e-3,
-            b: 1e-3,
-            a_hat: 1.975e-3,
-            b_hat: 1e-3,
-            alpha: 1.5,
-            beta: 1.2,
-            l_deg: 0.2,
-        }
+        SurfaceParams::PAPER
     }
 
     fn tuned_like() -> SurfaceParams {

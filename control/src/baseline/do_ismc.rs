@@ -105,16 +105,16 @@ impl DoIsmcParams {
 }
 
 impl Default for DoIsmcParams {
-    /// The tuned defaults: `carpal tune --controller do-ismc --budget 1000` (search seed 1)
-    /// from [`DoIsmcParams::tuning_start`], docs/tuning.md.
+    /// The tuned defaults: `carpal tune --controller do-ismc --budget 1000` (search seed 1) from
+    /// [`DoIsmcParams::tuning_start`], docs/tuning.md.
     fn default() -> Self {
         Self {
-            lambda1: [6.956593813097; JOINTS],
-            lambda2: [10.755204231462196; JOINTS],
-            observer_gain_l: [12.296820325753131; JOINTS],
-            k: [296.41829299813037; JOINTS],
-            d_m: [158.72007422401535; JOINTS],
-            phi: [1.1242718818600028; JOINTS],
+            lambda1: [4.764107894057716; JOINTS],
+            lambda2: [12.506244386407774; JOINTS],
+            observer_gain_l: [13.934167622210133; JOINTS],
+            k: [303.0553088254295; JOINTS],
+            d_m: [41.19682411486939; JOINTS],
+            phi: [0.37421000802197507; JOINTS],
             ..Self::tuning_start()
         }
     }

@@ -61,9 +61,9 @@ impl Default for PidParams {
     /// [`PidParams::tuning_start`], docs/tuning.md.
     fn default() -> Self {
         Self {
-            kp: [0.3290491027950478; JOINTS],
-            ki: [7.04162081477837; JOINTS],
-            kd: [0.03282730115185661; JOINTS],
+            kp: [0.3296888624810893; JOINTS],
+            ki: [6.902932478668204; JOINTS],
+            kd: [0.03186867389633373; JOINTS],
         }
     }
 }

@@ -126,17 +126,17 @@ impl RbfnnSmcParams {
 }
 
 impl Default for RbfnnSmcParams {
-    /// The tuned defaults: `carpal tune --controller rbfnn-smc --budget 1000` (search seed 1)
-    /// from [`RbfnnSmcParams::tuning_start`], docs/tuning.md.
+    /// The tuned defaults: `carpal tune --controller rbfnn-smc --budget 1000` (search seed 1) from
+    /// [`RbfnnSmcParams::tuning_start`], docs/tuning.md.
     fn default() -> Self {
         Self {
-            lambda: [8.53353079858122; JOINTS],
-            gamma: [0.03917969721645994; JOINTS],
-            k_s: [275.90286942007293; JOINTS],
-            eps_n: [59.06606214339238; JOINTS],
-            a_d: [1.5123904014151668; JOINTS],
-            boundary_l: [2.9384494526800315; JOINTS],
-            width_delta: 39.452608080306376,
+            lambda: [11.323969720418559; JOINTS],
+            gamma: [0.03484126945896208; JOINTS],
+            k_s: [12.610986373231652; JOINTS],
+            eps_n: [29.567151260314816; JOINTS],
+            a_d: [1.7604027261713797; JOINTS],
+            boundary_l: [0.6535776604201811; JOINTS],
+            width_delta: 32.37218067304838,
             ..Self::tuning_start()
         }
     }
