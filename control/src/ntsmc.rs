@@ -67,8 +67,10 @@ impl SurfaceParams {
         let x = e1.abs();
         if x > self.l_deg {
             // |e1|^(α−2) = |e1|^(α−1)/|e1|, |e1|^(β−1) = |e1|^β/|e1| (x > l > 0).
-            let pa = x.powf(self.alpha - 1.0);
-            let pb = x.powf(self.beta);
+            // Both powers from one logarithm: |e1|^p = e^(p·ln|e1|).
+            let ln_x = x.ln();
+            let pa = ((self.alpha - 1.0) * ln_x).exp();
+            let pb = (self.beta * ln_x).exp();
             let sigma = e1.signum() * (self.a * pa + self.b * pb);
             let slope = (self.a * (self.alpha - 1.0) * pa + self.b * self.beta * pb) / x;
             (sigma, slope)
@@ -120,7 +122,10 @@ impl ReachingGains {
         if x == 0.0 {
             return 0.0;
         }
-        s.signum() * (self.k1 * x.powf(alpha - 1.0) + self.k2 * x.powf(beta)) + self.k3 * s.tanh()
+        // Both powers from one logarithm: |s|^p = e^(p·ln|s|).
+        let ln_x = x.ln();
+        s.signum() * (self.k1 * ((alpha - 1.0) * ln_x).exp() + self.k2 * (beta * ln_x).exp())
+            + self.k3 * s.tanh()
     }
 }
 

@@ -58,7 +58,7 @@ fn colour(kind: ControllerKind) -> RGBColor {
 }
 
 /// At most this many points per plotted series (the record keeps every sample).
-const PLOT_POINTS: usize = 3000;
+const PLOT_POINTS: usize = 1500;
 
 fn decimated(v: &[f64], dt: f64) -> impl Iterator<Item = (f64, f64)> + '_ {
     let step = v.len().div_ceil(PLOT_POINTS).max(1);
