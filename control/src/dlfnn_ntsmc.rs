@@ -288,3 +288,112 @@ impl Controller for DlfnnNtsmc {
         }
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::joint::{Bounds, InputLimits};
+
+    fn setup() -> LoopSetup {
+        LoopSetup {
+            dt_s: 1e-3,
+            m_star_deg_s2_per_bar: [11_690.0, 11_690.0, 23_380.0],
+            limits: InputLimits::from_p0([2.4, 3.0, 3.0], 0.0, 6.0),
+            bounds: Bounds::PAPER,
+        }
+    }
+
+    #[test]
+    fn the_law_is_eq_33_with_the_corrected_derivative() {
+        // No learning and zero weights: D̂ = 0, so u is the NTSMC law alone.
+        let mut p = DlfnnNtsmcParams::default();
+        p.dlfnn.w_init = 0.0;
+        p.dlfnn.eta_w = 0.0;
+        p.dlfnn.eta_f = 0.0;
+        p.dlfnn.eta_r1 = 0.0;
+        p.dlfnn.eta_r2 = 0.0;
+        let mut c = DlfnnNtsmc::new(p.clone(), setup());
+        let y = Measurement {
+            theta_deg: [-1.3, 0.1, 0.0],
+            omega_deg_s: [2.0, -0.5, 0.0],
+        };
+        let r = Reference {
+            theta_deg: [-0.4, 0.15, 0.0],
+            omega_deg_s: [1.0, 0.2, 0.0],
+            accel_deg_s2: [30.0, -5.0, 0.0],
+        };
+        let out = c.step(&y, &r);
+        let sp = &p.surface;
+        for j in 0..2 {
+            let (e1, e2) = (
+                y.theta_deg[j] - r.theta_deg[j],
+                y.omega_deg_s[j] - r.omega_deg_s[j],
+            );
+            let s = sp.s(e1, e2);
+            let fp = crate::constraint::exp_term(p.kp, e1, 5.0).value;
+            let fv = crate::constraint::exp_term(p.kv, e2, 10.0).value;
+            let reach = p.k1[j] * crate::ntsmc::sig(s, sp.alpha - 1.0)
+                + p.k2[j] * crate::ntsmc::sig(s, sp.beta)
+                + p.k3[j] * s.tanh();
+            let u = (r.accel_deg_s2[j] - sp.dsigma_de1(e1) * e2 - reach - s * (fp + fv))
+                / setup().m_star_deg_s2_per_bar[j];
+            assert!(
+                (out.dp_bar[j] - u).abs() < 1e-12,
+                "joint {j}: {} vs {u}",
+                out.dp_bar[j]
+            );
+            assert!((out.s_deg_s[j] - s).abs() < 1e-12);
+            assert_eq!(out.d_hat_deg_s2[j], 0.0);
+        }
+        // FE is on the outer branch (|e1| = 0.9 > l), AA on the inner one (|e1| = 0.05).
+        assert!((y.theta_deg[0] - r.theta_deg[0]).abs() > sp.l_deg);
+        assert!((y.theta_deg[1] - r.theta_deg[1]).abs() < sp.l_deg);
+    }
+
+    #[test]
+    fn saturation_does_not_wind_the_estimate_up() {
+        // An unreachable reference holds u at its limit; the estimate must stay where it was
+        // (without the anti-windup rule D̂ reaches about −1.4e7 °/s² here).
+        let mut c = DlfnnNtsmc::new(DlfnnNtsmcParams::default(), setup());
+        let y = Measurement::default();
+        let r = Reference {
+            theta_deg: [40.0, -40.0, 0.0],
+            ..Reference::default()
+        };
+        let mut last = Command::default();
+        for _ in 0..20_000 {
+            last = c.step(&y, &r);
+        }
+        assert_eq!(last.dp_bar[0], 2.4);
+        assert_eq!(last.dp_bar[1], -3.0);
+        for j in 0..2 {
+            assert!(
+                last.d_hat_deg_s2[j].abs() < 1e-9,
+                "joint {j}: D̂ = {}",
+                last.d_hat_deg_s2[j]
+            );
+        }
+    }
+
+    #[test]
+    fn a_non_finite_sample_commands_nothing_and_the_controller_recovers() {
+        let mut c = DlfnnNtsmc::new(DlfnnNtsmcParams::default(), setup());
+        let r = Reference::default();
+        let bad = Measurement {
+            theta_deg: [f64::NAN, 0.0, 0.0],
+            omega_deg_s: [0.0, f64::INFINITY, 0.0],
+        };
+        let out = c.step(&bad, &r);
+        assert_eq!(out.dp_bar[0], 0.0);
+        assert_eq!(out.dp_bar[1], 0.0);
+        let good = Measurement {
+            theta_deg: [0.5, -0.5, 0.0],
+            omega_deg_s: [0.0; 3],
+        };
+        for _ in 0..10 {
+            let out = c.step(&good, &r);
+            assert!(out.dp_bar.iter().all(|u| u.is_finite()));
+            assert!(out.d_hat_deg_s2.iter().all(|d| d.is_finite()));
+        }
+    }
+}
