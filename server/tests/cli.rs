@@ -261,3 +261,32 @@ fn a_printed_plant_file_reproduces_the_preset_exactly() {
     ]);
     assert_clear_error(&out, "plant file");
 }
+
+#[test]
+fn printed_gains_files_are_the_defaults_and_load_back() {
+    use carpal_control::controllers::{ControllerKind, Gains};
+    for k in ControllerKind::ALL {
+        let out = carpal(&["gains", "--toml", "--controller", k.name()]);
+        assert!(out.status.success());
+        let text = String::from_utf8(out.stdout).unwrap();
+        let g: Gains = toml::from_str(&text).unwrap();
+        assert_eq!(g, Gains::default_for(k));
+        let p = temp_file(&format!("{}.toml", k.name()), &text);
+        let run = carpal(&[
+            "simulate",
+            "--group",
+            "1",
+            "--controller",
+            k.name(),
+            "--duration",
+            "2",
+            "--gains",
+            p.to_str().unwrap(),
+        ]);
+        assert!(
+            run.status.success(),
+            "{}",
+            String::from_utf8_lossy(&run.stderr)
+        );
+    }
+}
