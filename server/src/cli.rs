@@ -87,6 +87,12 @@ pub enum Command {
         #[arg(long, value_name = "FILE")]
         out: Option<PathBuf>,
     },
+    /// Benchmarks of this machine.
+    Bench {
+        /// Which benchmark.
+        #[command(subcommand)]
+        what: BenchCommand,
+    },
     /// Print a plant preset as a parameter file (TOML) to edit and pass as --plant-file.
     Plant {
         /// The preset.
@@ -112,6 +118,21 @@ pub enum Command {
         /// The controller whose preset --toml prints.
         #[arg(long, value_enum, default_value = "dlfnn-ntsmc", requires = "toml")]
         controller: ControllerArg,
+    },
+}
+
+/// `carpal bench …`.
+#[derive(Subcommand, Debug)]
+pub enum BenchCommand {
+    /// Run the real control loop (simulated robot) at 1 kHz and report wake-up latency
+    /// p50/p99/p99.9/max and overruns, beside a plain tokio::time::interval loop.
+    Rt {
+        /// Length of each of the two loops (s).
+        #[arg(long, default_value_t = 10, value_parser = clap::value_parser!(u64).range(1..=3600))]
+        seconds: u64,
+        /// Print JSON.
+        #[arg(long)]
+        json: bool,
     },
 }
 
@@ -171,6 +192,17 @@ pub fn run(cli: Cli) -> Result<(), String> {
             json,
             ..
         } => gains_cmd(preset, gains, json),
+        Command::Bench {
+            what: BenchCommand::Rt { seconds, json },
+        } => {
+            let r = crate::rt::bench::run(seconds)?;
+            if json {
+                println!("{}", to_json(&r)?);
+            } else {
+                print!("{}", crate::rt::bench::text(&r));
+            }
+            Ok(())
+        }
         Command::Plant { preset } => {
             let p = Preset::from(preset);
             let text = toml::to_string(&p.params())

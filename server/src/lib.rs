@@ -7,6 +7,8 @@
 //!   and its JSON report.
 //! - [`report`]: what a run writes: the full-rate CSV trace, the SVG figures and the
 //!   paper-shaped table.
+//! - [`rt`]: the real-time loop (absolute deadlines, SCHED_FIFO when permitted, latency
+//!   histograms) and `carpal bench rt`.
 //!
 //! The session server (`carpal serve`: control thread, REST/WebSocket API, storage) builds on
 //! these in later work.
@@ -14,3 +16,4 @@
 pub mod cli;
 pub mod experiment;
 pub mod report;
+pub mod rt;

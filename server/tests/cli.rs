@@ -290,3 +290,27 @@ fn printed_gains_files_are_the_defaults_and_load_back() {
         );
     }
 }
+
+#[test]
+fn bench_rt_reports_the_contract_fields_for_both_loops() {
+    let out = carpal(&["bench", "rt", "--seconds", "1", "--json"]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    for r in [&v, &v["tokio_interval"]] {
+        for f in ["wake_p50_us", "wake_p99_us", "wake_p999_us", "wake_max_us"] {
+            assert!(r[f].as_f64().unwrap() >= 0.0, "{f} in {r}");
+        }
+        // Every deadline of the second is accounted for, served or skipped.
+        assert_eq!(r["periods"], 1000);
+        assert!(r["overruns"].as_u64().unwrap() <= 1000);
+        assert!(r["wake_p50_us"].as_f64() <= r["wake_p99_us"].as_f64());
+        assert!(r["wake_p99_us"].as_f64() <= r["wake_max_us"].as_f64().map(|m| m + 1.0));
+    }
+    assert!(v["realtime"]["sched_fifo"].is_boolean());
+    let out = carpal(&["bench", "rt", "--seconds", "0"]);
+    assert_clear_error(&out, "0");
+}

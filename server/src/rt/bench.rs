@@ -1,0 +1,217 @@
+//! `carpal bench rt`: the real control loop (DLFNN-NTSMC on the simulated robot, Group 1) on a
+//! dedicated thread with absolute deadlines at 1 kHz, then, in the same run, a plain
+//! `tokio::time::interval` loop doing the same work, and the wake-up latency figures of both.
+
+use super::clock::{RtSetup, make_realtime, now_ns};
+use super::histogram::Histogram;
+use super::periodic::{LoopStats, run_periodic};
+use carpal_control::Controller;
+use carpal_control::controllers::{ControllerKind, Gains};
+use carpal_control::plant::Preset;
+use carpal_control::sim::SimConfig;
+use carpal_control::trajectory::Trajectory;
+use serde::Serialize;
+
+/// The control period (ns).
+pub const PERIOD_NS: u64 = 1_000_000;
+/// How long before each deadline the control thread stops sleeping and spins (ns).
+pub const SPIN_NS: u64 = 150_000;
+
+/// Figures of one loop. JSON field names are a contract (issue 3).
+#[derive(Clone, Debug, Serialize)]
+pub struct LoopReport {
+    /// Median wake-up latency (µs).
+    pub wake_p50_us: f64,
+    /// 99th percentile (µs).
+    pub wake_p99_us: f64,
+    /// 99.9th percentile (µs).
+    pub wake_p999_us: f64,
+    /// Maximum (µs).
+    pub wake_max_us: f64,
+    /// Periods that woke after their next deadline.
+    pub overruns: u64,
+    /// Deadlines in the run.
+    pub periods: u64,
+    /// Deadlines skipped after overruns.
+    pub skipped: u64,
+    /// Periods that woke more than 1 ms late.
+    pub late_over_1ms: u64,
+    /// 99th percentile of the work per period (µs).
+    pub compute_p99_us: f64,
+}
+
+impl LoopReport {
+    fn from_stats(s: &LoopStats) -> Self {
+        Self::from_histograms(&s.wake, &s.compute, s.periods, s.skipped, s.overruns)
+    }
+
+    fn from_histograms(
+        wake: &Histogram,
+        compute: &Histogram,
+        periods: u64,
+        skipped: u64,
+        overruns: u64,
+    ) -> Self {
+        LoopReport {
+            wake_p50_us: wake.quantile_us(0.5),
+            wake_p99_us: wake.quantile_us(0.99),
+            wake_p999_us: wake.quantile_us(0.999),
+            wake_max_us: wake.max_us(),
+            overruns,
+            periods,
+            skipped,
+            late_over_1ms: wake.count_above_us(1_000),
+            compute_p99_us: compute.quantile_us(0.99),
+        }
+    }
+}
+
+/// The whole report: the control thread's loop first (its fields at top level), the tokio
+/// loop beside it.
+#[derive(Clone, Debug, Serialize)]
+pub struct BenchReport {
+    /// Length of each loop (s).
+    pub seconds: u64,
+    /// The control loop.
+    #[serde(flatten)]
+    pub control: LoopReport,
+    /// What the real-time set-up obtained for the control thread.
+    pub realtime: RtSetup,
+    /// The same work on `tokio::time::interval` in a current-thread runtime.
+    pub tokio_interval: LoopReport,
+}
+
+/// The per-period work: one step of the simulated robot under DLFNN-NTSMC.
+struct Work {
+    sim: SimConfig,
+    plant: carpal_control::plant::Plant,
+    ctrl: carpal_control::controllers::AnyController,
+}
+
+impl Work {
+    fn new() -> Self {
+        let trajectory = Trajectory::Group1;
+        let sim = SimConfig {
+            plant: Preset::Nominal.params(),
+            disturbance: trajectory.default_disturbance(),
+            trajectory,
+            duration_s: 0.0,
+            seed: 1,
+            bounds: carpal_control::Bounds::PAPER,
+        };
+        let ctrl = Gains::default_for(ControllerKind::DlfnnNtsmc).build(sim.loop_setup());
+        let plant = carpal_control::plant::Plant::new(sim.plant, 1);
+        Work { sim, plant, ctrl }
+    }
+
+    #[inline]
+    fn period(&mut self, k: u64) {
+        // The trajectory repeats every 60 s so a long bench keeps a realistic workload.
+        let t = (k % 60_000) as f64 * 1e-3;
+        let y = self.plant.measure();
+        let r = self.sim.trajectory.reference(t);
+        let u = self.ctrl.step(&y, &r);
+        self.plant.step(&u.dp_bar, &self.sim.disturbance.d_l_bar(t));
+    }
+}
+
+/// Run both loops for `seconds` each and report.
+pub fn run(seconds: u64) -> Result<BenchReport, String> {
+    let n = seconds * 1_000_000_000 / PERIOD_NS;
+    // The control loop on its own thread, real-time when permitted, pinned to the last CPU.
+    let cpu = std::thread::available_parallelism()
+        .map(|p| p.get().saturating_sub(1))
+        .ok();
+    let handle = std::thread::Builder::new()
+        .name("carpal-rt".into())
+        .spawn(move || {
+            let setup = make_realtime(cpu);
+            let mut work = Work::new();
+            let stats = run_periodic(PERIOD_NS, n, SPIN_NS, |k| work.period(k));
+            (setup, stats)
+        })
+        .map_err(|e| format!("cannot start the control thread: {e}"))?;
+    let (realtime, stats) = handle
+        .join()
+        .map_err(|_| "the control thread panicked".to_string())?;
+    let control = LoopReport::from_stats(&stats);
+    let tokio_interval = tokio_loop(n)?;
+    Ok(BenchReport {
+        seconds,
+        control,
+        realtime,
+        tokio_interval,
+    })
+}
+
+fn tokio_loop(n: u64) -> Result<LoopReport, String> {
+    let rt = tokio::runtime::Builder::new_current_thread()
+        .enable_time()
+        .build()
+        .map_err(|e| format!("cannot start a tokio runtime: {e}"))?;
+    rt.block_on(async move {
+        let mut work = Work::new();
+        let mut wake = Histogram::new();
+        let mut compute = Histogram::new();
+        let mut interval = tokio::time::interval(std::time::Duration::from_nanos(PERIOD_NS));
+        interval.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
+        let start = tokio::time::Instant::now();
+        let mut overruns = 0;
+        let mut served = 0;
+        let mut last_k = None;
+        loop {
+            let scheduled = interval.tick().await;
+            let woke = tokio::time::Instant::now();
+            let k = (scheduled - start).as_nanos() as u64 / PERIOD_NS;
+            if k >= n {
+                break;
+            }
+            if let Some(prev) = last_k
+                && k > prev + 1
+            {
+                overruns += 1;
+            }
+            last_k = Some(k);
+            wake.record((woke - scheduled).as_nanos() as u64);
+            let t0 = now_ns();
+            work.period(k);
+            compute.record(now_ns() - t0);
+            served += 1;
+        }
+        let skipped = n - served.min(n);
+        Ok(LoopReport::from_histograms(
+            &wake, &compute, n, skipped, overruns,
+        ))
+    })
+}
+
+/// The report as text.
+pub fn text(r: &BenchReport) -> String {
+    let line = |name: &str, l: &LoopReport| {
+        format!(
+            "{name:<22} wake p50 {:>7.1} µs  p99 {:>7.1} µs  p99.9 {:>8.1} µs  max {:>8.1} µs | \
+             late >1 ms {:>5} ({:.3} %)  overruns {:>4}  skipped {:>5} | compute p99 {:.1} µs\n",
+            l.wake_p50_us,
+            l.wake_p99_us,
+            l.wake_p999_us,
+            l.wake_max_us,
+            l.late_over_1ms,
+            100.0 * l.late_over_1ms as f64 / l.periods.max(1) as f64,
+            l.overruns,
+            l.skipped,
+            l.compute_p99_us
+        )
+    };
+    let rt = &r.realtime;
+    format!(
+        "{} s at 1 kHz each (DLFNN-NTSMC on the simulated robot); control thread: SCHED_FIFO {}, mlockall {}, pinned {}, spin {} µs\n{}{}",
+        r.seconds,
+        if rt.sched_fifo { "yes" } else { "NO" },
+        if rt.mlockall { "yes" } else { "NO" },
+        rt.pinned_cpu
+            .map_or("no".to_string(), |c| format!("to CPU {c}")),
+        SPIN_NS / 1_000,
+        line("control thread", &r.control),
+        line("tokio::time::interval", &r.tokio_interval)
+    )
+}

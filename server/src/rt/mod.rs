@@ -1,0 +1,12 @@
+//! The real-time side: the periodic loop the control thread runs, its timing statistics, and
+//! `carpal bench rt`.
+//!
+//! - [`clock`]: CLOCK_MONOTONIC, absolute-deadline sleep, SCHED_FIFO / mlockall / pinning.
+//! - [`histogram`]: fixed-bucket latency histograms (no allocation while recording).
+//! - [`periodic`]: the absolute-deadline loop and its per-period measurements.
+//! - [`bench`]: `carpal bench rt`, the loop against a plain `tokio::time::interval` loop.
+
+pub mod bench;
+pub mod clock;
+pub mod histogram;
+pub mod periodic;
