@@ -56,11 +56,10 @@ pub struct RtSetup {
 /// Ask for SCHED_FIFO, mlockall and pinning to `cpu` for the calling thread. Each step that
 /// is not permitted is skipped; the result says what took effect. Call before the loop.
 pub fn make_realtime(cpu: Option<usize>) -> RtSetup {
-    let sched_fifo =
-        ThreadPriority::Crossplatform(80u8.try_into().expect("80 is in 0..=99")).into();
+    let priority = ThreadPriority::Crossplatform(80u8.try_into().expect("80 is in 0..=99"));
     let sched_fifo = set_thread_priority_and_policy(
         thread_native_id(),
-        sched_fifo,
+        priority,
         ThreadSchedulePolicy::Realtime(RealtimeThreadSchedulePolicy::Fifo),
     )
     .is_ok();
