@@ -279,9 +279,7 @@ mod tests {
     fn tracks_a_slow_sine() {
         // Reached: 0.22° (ideal), 0.24° with the 5 ms output low-pass. Without the observer
         // (L → 0) the same loop is off by more than 2°, so the bound tests the observer.
-        let r = run(&mut ctl(), &mut Plant::ideal(), 20.0, 5.0, |t| {
-            sine(t, 10.0, 0.5)
-        });
+        let r = track_slow_sine(&mut ctl(), &mut Plant::ideal());
         for e in r.max_e1_after {
             assert!(e < 0.5, "max |e1| after 5 s = {e}");
         }
@@ -289,10 +287,7 @@ mod tests {
             observer_lpf_tau_s: [0.005; JOINTS],
             ..DoIsmcParams::tuning_start()
         };
-        let mut c = DoIsmc::new(lpf, setup());
-        let r = run(&mut c, &mut Plant::ideal(), 20.0, 5.0, |t| {
-            sine(t, 10.0, 0.5)
-        });
+        let r = track_slow_sine(&mut DoIsmc::new(lpf, setup()), &mut Plant::ideal());
         assert!(
             r.max_e1_after.iter().all(|&e| e < 0.5),
             "{:?}",
@@ -302,10 +297,7 @@ mod tests {
             observer_gain_l: [1e-6; JOINTS],
             ..DoIsmcParams::tuning_start()
         };
-        let mut c = DoIsmc::new(blind, setup());
-        let r0 = run(&mut c, &mut Plant::ideal(), 20.0, 5.0, |t| {
-            sine(t, 10.0, 0.5)
-        });
+        let r0 = track_slow_sine(&mut DoIsmc::new(blind, setup()), &mut Plant::ideal());
         assert!(
             r0.max_e1_after[0] > 2.0,
             "without observer: {:?}",
@@ -334,115 +326,53 @@ mod tests {
     #[test]
     fn stays_stable_with_delay_lag_and_quantisation() {
         // Reached: 0.22°.
-        let r = run(&mut ctl(), &mut Plant::realistic(), 20.0, 5.0, |t| {
-            sine(t, 10.0, 0.5)
-        });
-        for e in r.max_e1_after {
-            assert!(e < 1.0, "max |e1| after 5 s = {e}");
-        }
+        check_stable_with_delay_lag_and_quantisation(&mut ctl(), 1.0);
     }
 
     #[test]
     fn saturation_holds_and_the_integral_does_not_wind_up() {
-        let mut c = ctl();
-        let mut plant = Plant::ideal();
-        let far = run(&mut c, &mut plant, 5.0, 0.0, |_| Reference {
-            theta_deg: [100.0, -100.0, 100.0],
-            ..Reference::default()
-        });
-        assert!(far.max_u <= DP_MAX, "{}", far.max_u);
         // ∫e1 grows only until u saturates (≈ 8.7 deg·s here); without the anti-windup it would
         // reach ≈ 67°·5 s ≈ 335 deg·s (the clamp alone would stop it at 112).
-        assert!(
-            c.integral_e1().iter().all(|i| i.abs() < 15.0),
-            "{:?}",
-            c.integral_e1()
-        );
-        let back = run(&mut c, &mut plant, 20.0, 10.0, |t| sine(t, 10.0, 0.5));
-        assert!(back.max_u <= DP_MAX);
-        for e in back.max_e1_after {
-            assert!(e < 0.5, "after recovery {e}");
-        }
+        let bounded = |c: &DoIsmc| {
+            assert!(
+                c.integral_e1().iter().all(|i| i.abs() < 15.0),
+                "{:?}",
+                c.integral_e1()
+            );
+        };
+        check_saturation_then_recovery(&mut ctl(), bounded, 0.5);
     }
 
     #[test]
     fn non_finite_samples_command_zero_and_the_loop_recovers() {
-        let mut c = ctl();
-        let mut plant = Plant::ideal();
-        run(&mut c, &mut plant, 5.0, 0.0, |t| sine(t, 10.0, 0.5));
-        for bad in [f64::NAN, f64::INFINITY, f64::NEG_INFINITY] {
-            let mut y = plant.measure();
-            y.theta_deg[0] = bad;
-            y.omega_deg_s[1] = bad;
-            let mut r = sine(5.0, 10.0, 0.5);
-            r.accel_deg_s2[2] = bad;
-            let cmd = c.step(&y, &r);
-            assert_eq!(cmd.dp_bar, [0.0; JOINTS]);
-            assert!(
-                cmd.d_hat_deg_s2
-                    .iter()
-                    .chain(&cmd.s_deg_s)
-                    .all(|x| x.is_finite())
-            );
-            plant.advance(cmd.dp_bar, 1e-3);
-        }
-        let huge = Measurement {
-            theta_deg: [1e300; JOINTS],
-            omega_deg_s: [-1e300; JOINTS],
+        let finite = |c: &DoIsmc| {
+            assert!(c.d_hat_deg_s2().iter().all(|d| d.is_finite()));
+            assert!(c.integral_e1().iter().all(|i| i.is_finite()));
         };
-        let cmd = c.step(&huge, &sine(5.0, 10.0, 0.5));
-        assert!(
-            cmd.dp_bar
-                .iter()
-                .all(|u| u.is_finite() && u.abs() <= DP_MAX)
-        );
-        let huge_ref = Reference {
-            theta_deg: [1e300; JOINTS],
-            ..Reference::default()
-        };
-        let cmd = c.step(&plant.measure(), &huge_ref);
-        assert!(
-            cmd.dp_bar
-                .iter()
-                .all(|u| u.is_finite() && u.abs() <= DP_MAX)
-        );
-        assert!(c.d_hat_deg_s2().iter().all(|d| d.is_finite()));
-        assert!(c.integral_e1().iter().all(|i| i.is_finite()));
-        let after = run(&mut c, &mut plant, 15.0, 5.0, |t| sine(t + 5.0, 10.0, 0.5));
-        for e in after.max_e1_after {
-            assert!(e < 0.5, "after the bad samples {e}");
-        }
+        check_non_finite_recovery(&mut ctl(), finite, 0.5);
     }
 
     #[test]
     fn reset_restores_the_initial_behaviour_bit_for_bit() {
-        let mut c = ctl();
-        let first = trace(&mut c, 3000);
-        let _ = trace(&mut c, 1234);
-        c.reset();
-        assert!(same_bits(&first, &trace(&mut c, 3000)));
-        assert!(same_bits(&first, &trace(&mut ctl(), 3000)));
+        check_reset_restores_bits(ctl);
     }
 
     #[test]
     fn validate_names_the_bad_field() {
-        type Edit = fn(&mut DoIsmcParams);
-        let cases: [(&str, Edit); 7] = [
-            ("lambda1", |p| p.lambda1[0] = 0.0),
-            ("lambda2", |p| p.lambda2[1] = -1.0),
-            ("observer_gain_l", |p| p.observer_gain_l[2] = f64::NAN),
-            ("observer_lpf_tau_s", |p| p.observer_lpf_tau_s[0] = -0.1),
-            ("k", |p| p.k[1] = f64::INFINITY),
-            ("d_m", |p| p.d_m[2] = f64::NAN),
-            ("phi", |p| p.phi[0] = 0.0),
-        ];
-        for (field, edit) in cases {
-            let mut p = DoIsmcParams::tuning_start();
-            edit(&mut p);
-            let msg = p.validate().unwrap_err();
-            assert!(msg.starts_with(&format!("{field} for ")), "{field}: {msg}");
-            assert!(!msg.contains('\n'));
-        }
+        check_validate_names_the_bad_field(
+            DoIsmcParams::tuning_start,
+            DoIsmcParams::validate,
+            |field| format!("{field} for "),
+            &[
+                ("lambda1", |p| p.lambda1[0] = 0.0),
+                ("lambda2", |p| p.lambda2[1] = -1.0),
+                ("observer_gain_l", |p| p.observer_gain_l[2] = f64::NAN),
+                ("observer_lpf_tau_s", |p| p.observer_lpf_tau_s[0] = -0.1),
+                ("k", |p| p.k[1] = f64::INFINITY),
+                ("d_m", |p| p.d_m[2] = f64::NAN),
+                ("phi", |p| p.phi[0] = 0.0),
+            ],
+        );
         let mut p = DoIsmcParams::tuning_start();
         p.observer_gain_l[1] = 2000.0;
         assert!(

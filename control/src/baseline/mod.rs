@@ -266,6 +266,130 @@ pub(crate) mod test_support {
             .collect()
     }
 
+    /// The slow sine every baseline is tested on: θd = 10°·sin(0.5·t), 20 s, errors counted
+    /// from 5 s.
+    pub fn track_slow_sine(c: &mut impl Controller, plant: &mut Plant) -> Run {
+        run(c, plant, 20.0, 5.0, |t| sine(t, 10.0, 0.5))
+    }
+
+    /// Every joint's max |e1| after 5 s of the slow sine on [`Plant::realistic`] is below
+    /// `tol_deg`.
+    pub fn check_stable_with_delay_lag_and_quantisation(c: &mut impl Controller, tol_deg: f64) {
+        let r = track_slow_sine(c, &mut Plant::realistic());
+        for e in r.max_e1_after {
+            assert!(e < tol_deg, "max |e1| after 5 s = {e}");
+        }
+    }
+
+    /// 5 s at an unreachable reference (100° is unreachable: the plant reaches at most
+    /// (2.4·M* + 2000)/900 ≈ 33°): |u| stays within DP_MAX and `after_saturation(c)` checks the
+    /// controller's own state (no wind-up). Then back to the reachable slow sine for 20 s:
+    /// |u| ≤ DP_MAX and max |e1| after 10 s is below `recovery_tol_deg`.
+    pub fn check_saturation_then_recovery<C: Controller>(
+        c: &mut C,
+        after_saturation: impl FnOnce(&C),
+        recovery_tol_deg: f64,
+    ) {
+        let mut plant = Plant::ideal();
+        let far = run(c, &mut plant, 5.0, 0.0, |_| Reference {
+            theta_deg: [100.0, -100.0, 100.0],
+            ..Reference::default()
+        });
+        assert!(far.max_u <= DP_MAX, "{}", far.max_u);
+        after_saturation(c);
+        let back = run(c, &mut plant, 20.0, 10.0, |t| sine(t, 10.0, 0.5));
+        assert!(back.max_u <= DP_MAX);
+        for e in back.max_e1_after {
+            assert!(e < recovery_tol_deg, "after recovery {e}");
+        }
+    }
+
+    /// After 5 s on the slow sine: NaN/±∞ samples (measurement and reference) command ΔP = 0
+    /// with finite D̂ and s; huge but finite samples give finite |u| ≤ DP_MAX;
+    /// `state_finite(c)` checks the controller's own state stayed finite; then 15 s more of the
+    /// sine and max |e1| after 5 s of it is below `recovery_tol_deg`.
+    pub fn check_non_finite_recovery<C: Controller>(
+        c: &mut C,
+        state_finite: impl FnOnce(&C),
+        recovery_tol_deg: f64,
+    ) {
+        let mut plant = Plant::ideal();
+        run(c, &mut plant, 5.0, 0.0, |t| sine(t, 10.0, 0.5));
+        for bad in [f64::NAN, f64::INFINITY, f64::NEG_INFINITY] {
+            let mut y = plant.measure();
+            y.theta_deg[0] = bad;
+            y.omega_deg_s[1] = bad;
+            let mut r = sine(5.0, 10.0, 0.5);
+            r.accel_deg_s2[2] = bad;
+            let cmd = c.step(&y, &r);
+            assert_eq!(cmd.dp_bar, [0.0; JOINTS]);
+            assert!(
+                cmd.d_hat_deg_s2
+                    .iter()
+                    .chain(&cmd.s_deg_s)
+                    .all(|x| x.is_finite())
+            );
+            plant.advance(cmd.dp_bar, 1e-3);
+        }
+        // Huge but finite samples: the output and the state stay finite.
+        let huge = Measurement {
+            theta_deg: [1e300; JOINTS],
+            omega_deg_s: [-1e300; JOINTS],
+        };
+        let cmd = c.step(&huge, &sine(5.0, 10.0, 0.5));
+        assert!(
+            cmd.dp_bar
+                .iter()
+                .all(|u| u.is_finite() && u.abs() <= DP_MAX)
+        );
+        let huge_ref = Reference {
+            theta_deg: [1e300; JOINTS],
+            ..Reference::default()
+        };
+        let cmd = c.step(&plant.measure(), &huge_ref);
+        assert!(
+            cmd.dp_bar
+                .iter()
+                .all(|u| u.is_finite() && u.abs() <= DP_MAX)
+        );
+        state_finite(c);
+        let after = run(c, &mut plant, 15.0, 5.0, |t| sine(t + 5.0, 10.0, 0.5));
+        for e in after.max_e1_after {
+            assert!(e < recovery_tol_deg, "after the bad samples {e}");
+        }
+    }
+
+    /// `reset()` after use reproduces a fresh controller's output bit for bit, and so does a
+    /// newly built one.
+    pub fn check_reset_restores_bits<C: Controller>(new: impl Fn() -> C) {
+        let mut c = new();
+        let first = trace(&mut c, 3000);
+        let _ = trace(&mut c, 1234);
+        c.reset();
+        assert!(same_bits(&first, &trace(&mut c, 3000)));
+        assert!(same_bits(&first, &trace(&mut new(), 3000)));
+    }
+
+    /// One bad-parameter case: the field `validate` must name, and the edit that breaks it.
+    pub type BadField<'a, P> = (&'a str, fn(&mut P));
+
+    /// Each `(field, edit)` applied to `start()` makes `validate` fail with a one-line message
+    /// that starts with `prefix(field)`.
+    pub fn check_validate_names_the_bad_field<P>(
+        start: impl Fn() -> P,
+        validate: impl Fn(&P) -> Result<(), String>,
+        prefix: impl Fn(&str) -> String,
+        cases: &[BadField<P>],
+    ) {
+        for &(field, edit) in cases {
+            let mut p = start();
+            edit(&mut p);
+            let msg = validate(&p).unwrap_err();
+            assert!(msg.starts_with(&prefix(field)), "{field}: {msg}");
+            assert!(!msg.contains('\n'));
+        }
+    }
+
     /// Bit-level equality of two command traces.
     pub fn same_bits(a: &[Command], b: &[Command]) -> bool {
         a.len() == b.len()

@@ -150,9 +150,7 @@ mod tests {
     fn tracks_a_slow_sine() {
         // Reached: 0.38° (the brief allows 2°); P+D alone (ki = 0) leaves the 2000 deg/s² offset and the
         // stiffness as a steady error, so the bound tests the integral action.
-        let r = run(&mut ctl(), &mut Plant::ideal(), 20.0, 5.0, |t| {
-            sine(t, 10.0, 0.5)
-        });
+        let r = track_slow_sine(&mut ctl(), &mut Plant::ideal());
         for e in r.max_e1_after {
             assert!(e < 0.6, "max |e1| after 5 s = {e}");
         }
@@ -162,113 +160,52 @@ mod tests {
             ki: [0.0; JOINTS],
             ..PidParams::tuning_start()
         };
-        let mut c = Pid::new(p_only, setup());
-        let r0 = run(&mut c, &mut Plant::ideal(), 20.0, 5.0, |t| {
-            sine(t, 10.0, 0.5)
-        });
+        let r0 = track_slow_sine(&mut Pid::new(p_only, setup()), &mut Plant::ideal());
         assert!(r0.max_e1_after[0] > 1.0, "P+D only: {:?}", r0.max_e1_after);
     }
 
     #[test]
     fn stays_stable_with_delay_lag_and_quantisation() {
-        let r = run(&mut ctl(), &mut Plant::realistic(), 20.0, 5.0, |t| {
-            sine(t, 10.0, 0.5)
-        });
-        for e in r.max_e1_after {
-            assert!(e < 2.0, "max |e1| after 5 s = {e}");
-        }
+        check_stable_with_delay_lag_and_quantisation(&mut ctl(), 2.0);
     }
 
     #[test]
     fn saturation_holds_and_the_integral_does_not_wind_up() {
-        let mut c = ctl();
-        let mut plant = Plant::ideal();
-        let far = run(&mut c, &mut plant, 5.0, 0.0, |_| Reference {
-            theta_deg: [100.0, -100.0, 100.0],
-            ..Reference::default()
-        });
-        assert!(far.max_u <= DP_MAX, "{}", far.max_u);
         // kp·e1 saturates at once: the integral never starts.
-        assert!(
-            c.integral_e1().iter().all(|i| i.abs() < 0.1),
-            "{:?}",
-            c.integral_e1()
-        );
-        let back = run(&mut c, &mut plant, 20.0, 10.0, |t| sine(t, 10.0, 0.5));
-        assert!(back.max_u <= DP_MAX);
-        for e in back.max_e1_after {
-            assert!(e < 0.6, "after recovery {e}");
-        }
+        let bounded = |c: &Pid| {
+            assert!(
+                c.integral_e1().iter().all(|i| i.abs() < 0.1),
+                "{:?}",
+                c.integral_e1()
+            );
+        };
+        check_saturation_then_recovery(&mut ctl(), bounded, 0.6);
     }
 
     #[test]
     fn non_finite_samples_command_zero_and_the_loop_recovers() {
-        let mut c = ctl();
-        let mut plant = Plant::ideal();
-        run(&mut c, &mut plant, 5.0, 0.0, |t| sine(t, 10.0, 0.5));
-        for bad in [f64::NAN, f64::INFINITY, f64::NEG_INFINITY] {
-            let mut y = plant.measure();
-            y.theta_deg[0] = bad;
-            y.omega_deg_s[1] = bad;
-            let mut r = sine(5.0, 10.0, 0.5);
-            r.accel_deg_s2[2] = bad;
-            let cmd = c.step(&y, &r);
-            assert_eq!(cmd.dp_bar, [0.0; JOINTS]);
-            plant.advance(cmd.dp_bar, 1e-3);
-        }
-        let huge = Measurement {
-            theta_deg: [1e300; JOINTS],
-            omega_deg_s: [-1e300; JOINTS],
-        };
-        let cmd = c.step(&huge, &sine(5.0, 10.0, 0.5));
-        assert!(
-            cmd.dp_bar
-                .iter()
-                .all(|u| u.is_finite() && u.abs() <= DP_MAX)
-        );
-        let huge_ref = Reference {
-            theta_deg: [1e300; JOINTS],
-            ..Reference::default()
-        };
-        let cmd = c.step(&plant.measure(), &huge_ref);
-        assert!(
-            cmd.dp_bar
-                .iter()
-                .all(|u| u.is_finite() && u.abs() <= DP_MAX)
-        );
-        assert!(c.integral_e1().iter().all(|i| i.is_finite()));
-        let after = run(&mut c, &mut plant, 15.0, 5.0, |t| sine(t + 5.0, 10.0, 0.5));
-        for e in after.max_e1_after {
-            assert!(e < 0.6, "after the bad samples {e}");
-        }
+        let finite = |c: &Pid| assert!(c.integral_e1().iter().all(|i| i.is_finite()));
+        check_non_finite_recovery(&mut ctl(), finite, 0.6);
     }
 
     #[test]
     fn reset_restores_the_initial_behaviour_bit_for_bit() {
-        let mut c = ctl();
-        let first = trace(&mut c, 3000);
-        let _ = trace(&mut c, 1234);
-        c.reset();
-        assert!(same_bits(&first, &trace(&mut c, 3000)));
-        assert!(same_bits(&first, &trace(&mut ctl(), 3000)));
+        check_reset_restores_bits(ctl);
     }
 
     #[test]
     fn validate_names_the_bad_field() {
-        type Edit = fn(&mut PidParams);
-        let cases: [(&str, Edit); 4] = [
-            ("kp", |p| p.kp[0] = 0.0),
-            ("kp", |p| p.kp[1] = f64::NAN),
-            ("ki", |p| p.ki[2] = -1.0),
-            ("kd", |p| p.kd[0] = f64::INFINITY),
-        ];
-        for (field, edit) in cases {
-            let mut p = PidParams::tuning_start();
-            edit(&mut p);
-            let msg = p.validate().unwrap_err();
-            assert!(msg.starts_with(&format!("{field} for ")), "{field}: {msg}");
-            assert!(!msg.contains('\n'));
-        }
+        check_validate_names_the_bad_field(
+            PidParams::tuning_start,
+            PidParams::validate,
+            |field| format!("{field} for "),
+            &[
+                ("kp", |p| p.kp[0] = 0.0),
+                ("kp", |p| p.kp[1] = f64::NAN),
+                ("ki", |p| p.ki[2] = -1.0),
+                ("kd", |p| p.kd[0] = f64::INFINITY),
+            ],
+        );
         let mut s = setup();
         s.dt_s = 0.0;
         assert!(

@@ -264,9 +264,7 @@ mod tests {
     fn tracks_a_slow_sine_and_learning_is_what_makes_it() {
         // Reached: 0.24° (ideal plant, 5..20 s). Without learning the same loop is off by
         // several degrees, so the bound tests the network, not the feedback alone.
-        let r = run(&mut ctl(), &mut Plant::ideal(), 20.0, 5.0, |t| {
-            sine(t, 10.0, 0.5)
-        });
+        let r = track_slow_sine(&mut ctl(), &mut Plant::ideal());
         for e in r.max_e1_after {
             assert!(e < 0.5, "max |e1| after 5 s = {e}");
         }
@@ -274,10 +272,7 @@ mod tests {
             gamma: [1e-6; JOINTS],
             ..RbfnnSmcParams::tuning_start()
         };
-        let mut c = RbfnnSmc::new(slow, setup());
-        let r0 = run(&mut c, &mut Plant::ideal(), 20.0, 5.0, |t| {
-            sine(t, 10.0, 0.5)
-        });
+        let r0 = track_slow_sine(&mut RbfnnSmc::new(slow, setup()), &mut Plant::ideal());
         assert!(
             r0.max_e1_after[0] > 4.0,
             "without learning: {:?}",
@@ -287,9 +282,7 @@ mod tests {
 
     #[test]
     fn estimate_approaches_the_disturbance() {
-        let r = run(&mut ctl(), &mut Plant::ideal(), 20.0, 5.0, |t| {
-            sine(t, 10.0, 0.5)
-        });
+        let r = track_slow_sine(&mut ctl(), &mut Plant::ideal());
         let d = Plant::disturbance(r.theta_end[0]);
         assert!(
             (r.last.d_hat_deg_s2[0] - d).abs() < 0.05 * 9000.0,
@@ -301,118 +294,52 @@ mod tests {
     #[test]
     fn stays_stable_with_delay_lag_and_quantisation() {
         // Reached: 0.24°.
-        let r = run(&mut ctl(), &mut Plant::realistic(), 20.0, 5.0, |t| {
-            sine(t, 10.0, 0.5)
-        });
-        for e in r.max_e1_after {
-            assert!(e < 1.0, "max |e1| after 5 s = {e}");
-        }
+        check_stable_with_delay_lag_and_quantisation(&mut ctl(), 1.0);
     }
 
     #[test]
     fn saturation_holds_and_weights_do_not_wind_up() {
-        let mut c = ctl();
-        let mut plant = Plant::ideal();
-        // 100° is unreachable (the plant reaches at most (2.4·M* + 2000)/900 ≈ 33°).
-        let far = run(&mut c, &mut plant, 5.0, 0.0, |_| Reference {
-            theta_deg: [100.0, -100.0, 100.0],
-            ..Reference::default()
-        });
-        assert!(far.max_u <= DP_MAX, "{}", far.max_u);
-        assert!(
-            c.weights()
-                .iter()
-                .flatten()
-                .all(|w| w.is_finite() && w.abs() < 10.0)
-        );
-        // Back to a reachable reference: recovers.
-        let back = run(&mut c, &mut plant, 20.0, 10.0, |t| sine(t, 10.0, 0.5));
-        assert!(back.max_u <= DP_MAX);
-        for e in back.max_e1_after {
-            assert!(e < 0.5, "after recovery {e}");
-        }
+        let bounded = |c: &RbfnnSmc| {
+            assert!(
+                c.weights()
+                    .iter()
+                    .flatten()
+                    .all(|w| w.is_finite() && w.abs() < 10.0)
+            );
+        };
+        check_saturation_then_recovery(&mut ctl(), bounded, 0.5);
     }
 
     #[test]
     fn non_finite_samples_command_zero_and_the_loop_recovers() {
-        let mut c = ctl();
-        let mut plant = Plant::ideal();
-        run(&mut c, &mut plant, 5.0, 0.0, |t| sine(t, 10.0, 0.5));
-        for bad in [f64::NAN, f64::INFINITY, f64::NEG_INFINITY] {
-            let mut y = plant.measure();
-            y.theta_deg[0] = bad;
-            y.omega_deg_s[1] = bad;
-            let mut r = sine(5.0, 10.0, 0.5);
-            r.accel_deg_s2[2] = bad;
-            let cmd = c.step(&y, &r);
-            assert_eq!(cmd.dp_bar, [0.0; JOINTS]);
-            assert!(
-                cmd.d_hat_deg_s2
-                    .iter()
-                    .chain(&cmd.s_deg_s)
-                    .all(|x| x.is_finite())
-            );
-            plant.advance(cmd.dp_bar, 1e-3);
-        }
-        // Huge but finite samples: the state stays finite.
-        let huge = Measurement {
-            theta_deg: [1e300; JOINTS],
-            omega_deg_s: [-1e300; JOINTS],
-        };
-        let cmd = c.step(&huge, &sine(5.0, 10.0, 0.5));
-        assert!(
-            cmd.dp_bar
-                .iter()
-                .all(|u| u.is_finite() && u.abs() <= DP_MAX)
-        );
-        let huge_ref = Reference {
-            theta_deg: [1e300; JOINTS],
-            ..Reference::default()
-        };
-        let cmd = c.step(&plant.measure(), &huge_ref);
-        assert!(
-            cmd.dp_bar
-                .iter()
-                .all(|u| u.is_finite() && u.abs() <= DP_MAX)
-        );
-        assert!(c.weights().iter().flatten().all(|w| w.is_finite()));
-        let after = run(&mut c, &mut plant, 15.0, 5.0, |t| sine(t + 5.0, 10.0, 0.5));
-        for e in after.max_e1_after {
-            assert!(e < 0.5, "after the bad samples {e}");
-        }
+        let finite = |c: &RbfnnSmc| assert!(c.weights().iter().flatten().all(|w| w.is_finite()));
+        check_non_finite_recovery(&mut ctl(), finite, 0.5);
     }
 
     #[test]
     fn reset_restores_the_initial_behaviour_bit_for_bit() {
-        let mut c = ctl();
-        let first = trace(&mut c, 3000);
-        let _ = trace(&mut c, 1234);
-        c.reset();
-        assert!(same_bits(&first, &trace(&mut c, 3000)));
-        assert!(same_bits(&first, &trace(&mut ctl(), 3000)));
+        check_reset_restores_bits(ctl);
     }
 
     #[test]
     fn validate_names_the_bad_field() {
-        type Edit = fn(&mut RbfnnSmcParams);
-        let cases: [(&str, Edit); 9] = [
-            ("lambda", |p| p.lambda[0] = 0.0),
-            ("gamma", |p| p.gamma[1] = f64::NAN),
-            ("k_s", |p| p.k_s[2] = -1.0),
-            ("eps_n", |p| p.eps_n[0] = -0.1),
-            ("a_d", |p| p.a_d[1] = f64::INFINITY),
-            ("boundary_l", |p| p.boundary_l[2] = 0.0),
-            ("width_delta", |p| p.width_delta = 0.0),
-            ("centre_span_deg[0]", |p| p.centre_span_deg[0] = f64::NAN),
-            ("centre_span_deg[1]", |p| p.centre_span_deg[1] = -3.0),
-        ];
-        for (field, edit) in cases {
-            let mut p = RbfnnSmcParams::tuning_start();
-            edit(&mut p);
-            let msg = p.validate().unwrap_err();
-            assert!(msg.starts_with(field), "{field}: {msg}");
-            assert!(!msg.contains('\n'));
-        }
+        // Scalar fields have no " for <joint>", so the prefix is the field name alone.
+        check_validate_names_the_bad_field(
+            RbfnnSmcParams::tuning_start,
+            RbfnnSmcParams::validate,
+            str::to_string,
+            &[
+                ("lambda", |p| p.lambda[0] = 0.0),
+                ("gamma", |p| p.gamma[1] = f64::NAN),
+                ("k_s", |p| p.k_s[2] = -1.0),
+                ("eps_n", |p| p.eps_n[0] = -0.1),
+                ("a_d", |p| p.a_d[1] = f64::INFINITY),
+                ("boundary_l", |p| p.boundary_l[2] = 0.0),
+                ("width_delta", |p| p.width_delta = 0.0),
+                ("centre_span_deg[0]", |p| p.centre_span_deg[0] = f64::NAN),
+                ("centre_span_deg[1]", |p| p.centre_span_deg[1] = -3.0),
+            ],
+        );
         let mut p = RbfnnSmcParams::tuning_start();
         p.gamma[0] = 1e3;
         p.a_d[0] = 10.0;
