@@ -9,6 +9,27 @@ fn carpal(args: &[&str]) -> Output {
         .expect("carpal runs")
 }
 
+/// `carpal simulate --group <group> --controller <controller>`, then `extra`.
+fn simulate(group: &str, controller: &str, extra: &[&str]) -> Output {
+    let mut args = vec!["simulate", "--group", group, "--controller", controller];
+    args.extend_from_slice(extra);
+    carpal(&args)
+}
+
+/// `carpal simulate` with a gains file.
+fn simulate_with_gains(group: &str, controller: &str, gains: &str) -> Output {
+    simulate(group, controller, &["--gains", gains])
+}
+
+/// Exit status 0; on failure the message is the tool's stderr.
+fn assert_success(out: &Output) {
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+}
+
 /// A bad invocation: non-zero exit, exactly one line on stderr that says `error:`, no panic,
 /// nothing on stdout.
 fn assert_clear_error(out: &Output, needle: &str) {
@@ -31,21 +52,8 @@ fn temp_file(name: &str, text: &str) -> std::path::PathBuf {
 
 #[test]
 fn simulate_json_has_the_contract_fields() {
-    let out = carpal(&[
-        "simulate",
-        "--group",
-        "1",
-        "--controller",
-        "pid",
-        "--duration",
-        "12",
-        "--json",
-    ]);
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    let out = simulate("1", "pid", &["--duration", "12", "--json"]);
+    assert_success(&out);
     let v: serde_json::Value = serde_json::from_slice(&out.stdout).expect("one JSON object");
     assert_eq!(v["controller"], "pid");
     assert_eq!(v["group"], 1);
@@ -71,24 +79,10 @@ fn simulate_writes_csv_and_svg() {
     let dir = std::env::temp_dir().join(format!("carpal-out-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
     let (csv, svg) = (dir.join("t.csv"), dir.join("f.svg"));
-    let out = carpal(&[
-        "simulate",
-        "--group",
-        "2",
-        "--controller",
-        "dlfnn-ntsmc",
-        "--duration",
-        "3",
-        "--csv",
-        csv.to_str().unwrap(),
-        "--plot",
-        svg.to_str().unwrap(),
-    ]);
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    let (csv_arg, svg_arg) = (csv.to_str().unwrap(), svg.to_str().unwrap());
+    let extra = ["--duration", "3", "--csv", csv_arg, "--plot", svg_arg];
+    let out = simulate("2", "dlfnn-ntsmc", &extra);
+    assert_success(&out);
     let text = std::fs::read_to_string(&csv).unwrap();
     let mut lines = text.lines();
     let header = lines.next().unwrap();
@@ -101,27 +95,19 @@ fn simulate_writes_csv_and_svg() {
 
 #[test]
 fn unknown_controller_is_a_clear_error() {
-    let out = carpal(&["simulate", "--group", "1", "--controller", "lqr"]);
+    let out = simulate("1", "lqr", &[]);
     assert_clear_error(&out, "lqr");
 }
 
 #[test]
 fn negative_duration_is_a_clear_error() {
-    let out = carpal(&[
-        "simulate",
-        "--group",
-        "1",
-        "--controller",
-        "pid",
-        "--duration",
-        "-5",
-    ]);
+    let out = simulate("1", "pid", &["--duration", "-5"]);
     assert_clear_error(&out, "duration");
 }
 
 #[test]
 fn group_out_of_range_is_a_clear_error() {
-    let out = carpal(&["simulate", "--group", "4", "--controller", "pid"]);
+    let out = simulate("4", "pid", &[]);
     assert_clear_error(&out, "4");
 }
 
@@ -137,15 +123,7 @@ fn alpha_outside_one_two_is_a_clear_error() {
     let bad = start.replace("alpha = ", "alpha = 2.5 #");
     assert_ne!(bad, start);
     let p = temp_file("alpha.toml", &bad);
-    let out = carpal(&[
-        "simulate",
-        "--group",
-        "1",
-        "--controller",
-        "dlfnn-ntsmc",
-        "--gains",
-        p.to_str().unwrap(),
-    ]);
+    let out = simulate_with_gains("1", "dlfnn-ntsmc", p.to_str().unwrap());
     assert_clear_error(&out, "alpha");
     let out = carpal(&["gains", "--gains", p.to_str().unwrap()]);
     assert_clear_error(&out, "alpha");
@@ -154,39 +132,15 @@ fn alpha_outside_one_two_is_a_clear_error() {
 #[test]
 fn a_gains_file_that_does_not_parse_is_a_clear_error() {
     let p = temp_file("broken.toml", "controller = \"pid\"\n[params\nkp = ");
-    let out = carpal(&[
-        "simulate",
-        "--group",
-        "1",
-        "--controller",
-        "pid",
-        "--gains",
-        p.to_str().unwrap(),
-    ]);
+    let out = simulate_with_gains("1", "pid", p.to_str().unwrap());
     assert_clear_error(&out, "does not parse");
     let p = temp_file(
         "unknown.toml",
         "controller = \"pid\"\n[params]\nkp = [1.0, 1.0, 1.0]\nki = [1.0, 1.0, 1.0]\nkd = [0.01, 0.01, 0.01]\ngain = 3\n",
     );
-    let out = carpal(&[
-        "simulate",
-        "--group",
-        "1",
-        "--controller",
-        "pid",
-        "--gains",
-        p.to_str().unwrap(),
-    ]);
+    let out = simulate_with_gains("1", "pid", p.to_str().unwrap());
     assert_clear_error(&out, "does not parse");
-    let out = carpal(&[
-        "simulate",
-        "--group",
-        "1",
-        "--controller",
-        "pid",
-        "--gains",
-        "/nonexistent/g.toml",
-    ]);
+    let out = simulate_with_gains("1", "pid", "/nonexistent/g.toml");
     assert_clear_error(&out, "cannot read");
 }
 
@@ -197,15 +151,7 @@ fn gains_file_for_another_controller_is_refused() {
     ))
     .unwrap();
     let p = temp_file("pid.toml", &text);
-    let out = carpal(&[
-        "simulate",
-        "--group",
-        "1",
-        "--controller",
-        "do-ismc",
-        "--gains",
-        p.to_str().unwrap(),
-    ]);
+    let out = simulate_with_gains("1", "do-ismc", p.to_str().unwrap());
     assert_clear_error(&out, "is for pid");
 }
 
@@ -232,33 +178,18 @@ fn a_printed_plant_file_reproduces_the_preset_exactly() {
     let out = carpal(&["plant", "--preset", "nominal"]);
     assert!(out.status.success());
     let p = temp_file("nominal.toml", &String::from_utf8(out.stdout).unwrap());
-    let args = [
-        "simulate",
-        "--group",
+    let args = ["--duration", "11", "--json"];
+    let from_preset = simulate("2", "do-ismc", &args);
+    let from_file = simulate(
         "2",
-        "--controller",
         "do-ismc",
-        "--duration",
-        "11",
-        "--json",
-    ];
-    let from_preset = carpal(&args);
-    let mut with_file = args.to_vec();
-    with_file.extend(["--plant-file", p.to_str().unwrap()]);
-    let from_file = carpal(&with_file);
+        &[&args[..], &["--plant-file", p.to_str().unwrap()]].concat(),
+    );
     let a: serde_json::Value = serde_json::from_slice(&from_preset.stdout).unwrap();
     let b: serde_json::Value = serde_json::from_slice(&from_file.stdout).unwrap();
     assert_eq!(a["joints"], b["joints"]);
     let bad = temp_file("bad-plant.toml", "dt_s = -1\n");
-    let out = carpal(&[
-        "simulate",
-        "--group",
-        "1",
-        "--controller",
-        "pid",
-        "--plant-file",
-        bad.to_str().unwrap(),
-    ]);
+    let out = simulate("1", "pid", &["--plant-file", bad.to_str().unwrap()]);
     assert_clear_error(&out, "plant file");
 }
 
@@ -272,21 +203,11 @@ fn printed_gains_files_are_the_defaults_and_load_back() {
         let g: Gains = toml::from_str(&text).unwrap();
         assert_eq!(g, Gains::default_for(k));
         let p = temp_file(&format!("{}.toml", k.name()), &text);
-        let run = carpal(&[
-            "simulate",
-            "--group",
+        let run = simulate(
             "1",
-            "--controller",
             k.name(),
-            "--duration",
-            "2",
-            "--gains",
-            p.to_str().unwrap(),
-        ]);
-        assert!(
-            run.status.success(),
-            "{}",
-            String::from_utf8_lossy(&run.stderr)
+            &["--duration", "2", "--gains", p.to_str().unwrap()],
         );
+        assert_success(&run);
     }
 }
