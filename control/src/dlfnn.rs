@@ -73,6 +73,25 @@ pub struct DlfnnParams {
     pub clamp_inputs: bool,
 }
 
+impl DlfnnParams {
+    /// The paper's network: eq 14 as printed, widths 10, η1..η4 = 0.1, 0.5, 0.5, 1, every weight
+    /// starting at 0.1, Y4(−1) = 0, none of our additions.
+    pub const PAPER: DlfnnParams = DlfnnParams {
+        outer_loop: OuterLoop::Multiplicative,
+        width_theta_deg: 10.0,
+        width_omega_deg_s: 10.0,
+        eta_f: 0.1,
+        eta_r1: 0.5,
+        eta_r2: 0.5,
+        eta_w: 1.0,
+        w_init: 0.1,
+        feedback_init: 0.1,
+        y4_init_bar: 0.0,
+        leak_per_s: 0.0,
+        clamp_inputs: false,
+    };
+}
+
 /// One network (one joint).
 #[derive(Clone, Debug)]
 pub struct Dlfnn {
@@ -300,17 +319,8 @@ mod tests {
     fn params(outer_loop: OuterLoop) -> DlfnnParams {
         DlfnnParams {
             outer_loop,
-            width_theta_deg: 10.0,
-            width_omega_deg_s: 10.0,
-            eta_f: 0.1,
-            eta_r1: 0.5,
-            eta_r2: 0.5,
-            eta_w: 1.0,
-            w_init: 0.1,
-            feedback_init: 0.1,
             y4_init_bar: 1.0,
-            leak_per_s: 0.0,
-            clamp_inputs: false,
+            ..DlfnnParams::PAPER
         }
     }
 
