@@ -399,6 +399,7 @@ pub struct Plant {
     /// 1 − e^(−dt/τ) of the pressure lag.
     lag: f64,
     measurement: Measurement,
+    imu_samples: u64,
     vented: bool,
     step: u64,
     rng: ChaCha8Rng,
@@ -430,6 +431,7 @@ impl Plant {
                 1.0
             },
             measurement: Measurement::default(),
+            imu_samples: 0,
             vented: false,
             step: 0,
             rng: ChaCha8Rng::seed_from_u64(seed),
@@ -451,6 +453,11 @@ impl Plant {
     /// The latest IMU output (what a controller sees).
     pub fn measure(&self) -> Measurement {
         self.measurement
+    }
+
+    /// How many IMU samples have been taken (the first at construction).
+    pub fn imu_samples(&self) -> u64 {
+        self.imu_samples
     }
 
     /// The true state of joint `j`.
@@ -583,6 +590,7 @@ impl Plant {
         if !self.step.is_multiple_of(self.imu_every) {
             return;
         }
+        self.imu_samples += 1;
         let (th, om) = self.imu_line
             [(slot + MAX_IMU_LATENCY_STEPS - self.imu_latency_steps) % MAX_IMU_LATENCY_STEPS];
         let imu = self.p.imu;

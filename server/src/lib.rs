@@ -3,6 +3,7 @@
 //! Layout:
 //! - [`cli`]: the command line (clap) and the offline subcommands `simulate`, `compare`,
 //!   `tune` and `gains`.
+//! - [`device`]: the `Device` trait the control thread drives, and the simulated robot.
 //! - [`experiment`]: building an experiment (plant, trajectory, bounds, gains) from arguments,
 //!   and its JSON report.
 //! - [`report`]: what a run writes: the full-rate CSV trace, the SVG figures and the
@@ -14,6 +15,7 @@
 //! these in later work.
 
 pub mod cli;
+pub mod device;
 pub mod experiment;
 pub mod report;
 pub mod rt;

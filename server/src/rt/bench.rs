@@ -5,6 +5,8 @@
 use super::clock::{RtSetup, make_realtime, now_ns};
 use super::histogram::Histogram;
 use super::periodic::{LoopStats, run_periodic};
+use crate::device::Device;
+use crate::device::sim::SimDevice;
 use carpal_control::Controller;
 use carpal_control::controllers::{ControllerKind, Gains};
 use carpal_control::plant::Preset;
@@ -81,10 +83,10 @@ pub struct BenchReport {
     pub tokio_interval: LoopReport,
 }
 
-/// The per-period work: one step of the simulated robot under DLFNN-NTSMC.
+/// The per-period work: read the simulated robot, one DLFNN-NTSMC step, write the command.
 struct Work {
-    sim: SimConfig,
-    plant: carpal_control::plant::Plant,
+    trajectory: Trajectory,
+    device: SimDevice,
     ctrl: carpal_control::controllers::AnyController,
 }
 
@@ -100,18 +102,22 @@ impl Work {
             bounds: carpal_control::Bounds::PAPER,
         };
         let ctrl = Gains::default_for(ControllerKind::DlfnnNtsmc).build(sim.loop_setup());
-        let plant = carpal_control::plant::Plant::new(sim.plant, 1);
-        Work { sim, plant, ctrl }
+        let device = SimDevice::new(sim.plant, 1, sim.disturbance);
+        Work {
+            trajectory: sim.trajectory,
+            device,
+            ctrl,
+        }
     }
 
     #[inline]
     fn period(&mut self, k: u64) {
         // The trajectory repeats every 60 s so a long bench keeps a realistic workload.
         let t = (k % 60_000) as f64 * 1e-3;
-        let y = self.plant.measure();
-        let r = self.sim.trajectory.reference(t);
-        let u = self.ctrl.step(&y, &r);
-        self.plant.step(&u.dp_bar, &self.sim.disturbance.d_l_bar(t));
+        let Ok(m) = self.device.read() else { return };
+        let r = self.trajectory.reference(t);
+        let u = self.ctrl.step(&m.controller_input(), &r);
+        let _ = self.device.write(&u.dp_bar);
     }
 }
 

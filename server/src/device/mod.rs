@@ -1,0 +1,82 @@
+//! Devices the control thread drives (DESIGN §4). Synchronous, called from the control thread
+//! once per period: `read` the latest measurement, `write` ΔP per joint, or go to the safe
+//! state. No method allocates, locks or blocks longer than its own I/O timeout.
+//!
+//! - [`sim`]: the simulated robot (`carpal_control::plant`), one plant period per `write`.
+//!
+//! The serial device and its emulator come with issue 5.
+
+pub mod sim;
+
+use carpal_control::PerJoint;
+
+/// Status bits a device reports with each measurement.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct Status {
+    /// Every valve is venting (the safe state).
+    pub vented: bool,
+    /// The device reports a fault of its own.
+    pub fault: bool,
+}
+
+/// One measurement from the device.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct DeviceMeasurement {
+    /// Sequence number, +1 per new sensor sample.
+    pub seq: u64,
+    /// The device's timestamp of the sample (s since it started).
+    pub t_s: f64,
+    /// Joint angles (deg).
+    pub theta_deg: PerJoint<f64>,
+    /// Joint rates (deg/s).
+    pub omega_deg_s: PerJoint<f64>,
+    /// Measured agonist pressures (bar).
+    pub pa_bar: PerJoint<f64>,
+    /// Measured antagonist pressures (bar).
+    pub pb_bar: PerJoint<f64>,
+    /// Status bits.
+    pub status: Status,
+}
+
+impl DeviceMeasurement {
+    /// The part a controller sees.
+    pub fn controller_input(&self) -> carpal_control::Measurement {
+        carpal_control::Measurement {
+            theta_deg: self.theta_deg,
+            omega_deg_s: self.omega_deg_s,
+        }
+    }
+}
+
+/// Why a device call failed. No allocation: static reasons only.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum DeviceError {
+    /// The device is gone (port closed, unplugged).
+    Disconnected,
+    /// No answer within the configured time.
+    Timeout,
+    /// The device answered with something invalid.
+    Protocol(&'static str),
+}
+
+impl std::fmt::Display for DeviceError {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            DeviceError::Disconnected => write!(f, "device disconnected"),
+            DeviceError::Timeout => write!(f, "device timed out"),
+            DeviceError::Protocol(why) => write!(f, "device protocol error: {why}"),
+        }
+    }
+}
+
+/// A robot the control thread can drive.
+pub trait Device: Send {
+    /// The latest measurement.
+    fn read(&mut self) -> Result<DeviceMeasurement, DeviceError>;
+    /// Command ΔP per joint (bar) for the coming period.
+    fn write(&mut self, dp_bar: &PerJoint<f64>) -> Result<(), DeviceError>;
+    /// Vent every muscle and ignore further commands until the device is reset.
+    fn safe_state(&mut self) -> Result<(), DeviceError>;
+    /// What kind of device this is (`sim`, `serial`).
+    fn kind(&self) -> &'static str;
+}
