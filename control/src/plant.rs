@@ -480,7 +480,12 @@ impl Plant {
         self.vented = true;
     }
 
-    /// True once [`Plant::vent`] was called.
+    /// Leave the safe state: the valves follow commands again.
+    pub fn resume(&mut self) {
+        self.vented = false;
+    }
+
+    /// True once [`Plant::vent`] was called (and not [`Plant::resume`]d since).
     pub fn is_vented(&self) -> bool {
         self.vented
     }

@@ -75,8 +75,10 @@ pub trait Device: Send {
     fn read(&mut self) -> Result<DeviceMeasurement, DeviceError>;
     /// Command ΔP per joint (bar) for the coming period.
     fn write(&mut self, dp_bar: &PerJoint<f64>) -> Result<(), DeviceError>;
-    /// Vent every muscle and ignore further commands until the device is reset.
+    /// Vent every muscle and ignore further commands until [`Device::arm`].
     fn safe_state(&mut self) -> Result<(), DeviceError>;
+    /// Leave the safe state so that commands reach the valves (at the start of a session).
+    fn arm(&mut self) -> Result<(), DeviceError>;
     /// What kind of device this is (`sim`, `serial`).
     fn kind(&self) -> &'static str;
 }

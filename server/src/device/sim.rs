@@ -65,6 +65,11 @@ impl Device for SimDevice {
         Ok(())
     }
 
+    fn arm(&mut self) -> Result<(), DeviceError> {
+        self.plant.resume();
+        Ok(())
+    }
+
     fn kind(&self) -> &'static str {
         "sim"
     }

@@ -169,6 +169,11 @@ impl Supervisor {
         }
     }
 
+    /// Change the limits (at the start and end of a session); latched state is kept.
+    pub fn set_limits(&mut self, limits: SupervisorLimits) {
+        self.limits = limits;
+    }
+
     /// The latched fault, if any.
     pub fn tripped(&self) -> Option<Fault> {
         self.tripped

@@ -1,0 +1,535 @@
+//! The control thread (DESIGN §2): a plain OS thread that owns the [`Device`], runs at most one
+//! session at a time, and talks to the async side only through wait-free SPSC rings (rtrb):
+//! commands in, samples and events out. Inside the loop it never allocates, frees, locks,
+//! logs or blocks: a session arrives boxed from the async side and goes back the same way
+//! ([`Event::Done`]) to be dropped there.
+//!
+//! Every period: commands → read the device → the supervisor's checks → (in a session) one
+//! controller step, the command check, write ΔP, one [`Sample`] → (idle) keep the robot in its
+//! safe state. A trip or e-stop vents the robot at once and ends the session with its reason.
+
+use super::clock::{make_realtime, now_ns, sleep_until};
+use super::supervisor::{Fault, Supervisor, SupervisorLimits};
+use crate::device::Device;
+use carpal_control::controllers::AnyController;
+use carpal_control::trajectory::Trajectory;
+use carpal_control::{Controller, JOINTS, PerJoint};
+use rtrb::{Consumer, Producer, RingBuffer};
+
+/// The control period (ns).
+pub const PERIOD_NS: u64 = 1_000_000;
+/// How long before each deadline the thread stops sleeping and spins (ns).
+pub const SPIN_NS: u64 = 150_000;
+
+/// How the loop keeps time.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Clock {
+    /// Absolute 1 ms deadlines on CLOCK_MONOTONIC (real robots, `serve`).
+    Wall,
+    /// No sleeping in a session: the simulated robot runs as fast as the CPU allows (tests,
+    /// demos). Idle, the loop naps 1 ms between checks.
+    Virtual,
+}
+
+/// A session ready to run: everything the control thread needs, built on the async side.
+pub struct Run {
+    /// The session's id, echoed in every event.
+    pub id: i64,
+    /// The controller, built for this device's loop set-up.
+    pub controller: AnyController,
+    /// The desired motion.
+    pub trajectory: Trajectory,
+    /// Length in periods.
+    pub periods: u64,
+    /// The supervisor's limits for this session.
+    pub limits: SupervisorLimits,
+}
+
+/// Commands to the control thread.
+pub enum ToControl {
+    /// Start a session (refused while one runs or a fault is latched).
+    Start(Box<Run>),
+    /// End the running session normally, robot to its safe state.
+    Stop,
+    /// Emergency stop: safe state at once, latched until [`ToControl::Reset`].
+    EStop,
+    /// Clear a latched fault or e-stop. Never starts motion.
+    Reset,
+    /// Safe state, then end the thread.
+    Shutdown,
+}
+
+/// One period of a running session (what the Recorder stores and streams).
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct Sample {
+    /// Period index within the session.
+    pub k: u64,
+    /// Session time (s).
+    pub t_s: f64,
+    /// θd (deg).
+    pub theta_d_deg: PerJoint<f64>,
+    /// Measured θ (deg).
+    pub theta_deg: PerJoint<f64>,
+    /// Measured θ̇ (deg/s).
+    pub omega_deg_s: PerJoint<f64>,
+    /// e1 = θ − θd (deg).
+    pub e1_deg: PerJoint<f64>,
+    /// e2 = θ̇ − θ̇d (deg/s).
+    pub e2_deg_s: PerJoint<f64>,
+    /// ΔP commanded (bar).
+    pub u_bar: PerJoint<f64>,
+    /// D̂ (deg/s²).
+    pub d_hat_deg_s2: PerJoint<f64>,
+}
+
+/// How a session ended.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum End {
+    /// Ran its full length.
+    Completed,
+    /// Stopped by a stop command or shutdown.
+    Stopped,
+    /// E-stopped.
+    EStopped,
+    /// Ended by a fault.
+    Faulted(Fault),
+}
+
+/// Events from the control thread.
+pub enum Event {
+    /// The session started (device armed).
+    Started {
+        /// Session id.
+        id: i64,
+    },
+    /// A start was refused; the run comes back unused.
+    Refused {
+        /// Why.
+        reason: &'static str,
+        /// The run, to be dropped off the control thread.
+        run: Box<Run>,
+    },
+    /// The session ended; the run comes back to be dropped off the control thread.
+    Done {
+        /// How it ended.
+        end: End,
+        /// Samples that did not fit the ring (lost for the record).
+        dropped_samples: u64,
+        /// The run.
+        run: Box<Run>,
+    },
+    /// A fault or e-stop while idle.
+    Tripped(Fault),
+    /// The latched fault was cleared.
+    Reset,
+}
+
+/// The async side's ends of the rings, and the thread.
+pub struct ControlHandle {
+    /// Commands in.
+    pub commands: Producer<ToControl>,
+    /// Samples out.
+    pub samples: Consumer<Sample>,
+    /// Events out.
+    pub events: Consumer<Event>,
+    /// The thread; joins after [`ToControl::Shutdown`].
+    pub thread: std::thread::JoinHandle<()>,
+}
+
+/// Capacity of the sample ring: 2 s at 1 kHz.
+pub const SAMPLE_RING: usize = 2048;
+
+/// Start the control thread on `device`. `idle_limits` guard the robot between sessions.
+pub fn spawn(
+    device: Box<dyn Device>,
+    clock: Clock,
+    idle_limits: SupervisorLimits,
+) -> std::io::Result<ControlHandle> {
+    let (commands, cmd_rx) = RingBuffer::new(64);
+    let (sample_tx, samples) = RingBuffer::new(SAMPLE_RING);
+    let (event_tx, events) = RingBuffer::new(64);
+    let thread = std::thread::Builder::new()
+        .name("carpal-control".into())
+        .spawn(move || {
+            if clock == Clock::Wall {
+                let cpu = std::thread::available_parallelism()
+                    .map(|p| p.get().saturating_sub(1))
+                    .ok();
+                make_realtime(cpu);
+            }
+            let mut t = ControlThread {
+                device,
+                clock,
+                supervisor: Supervisor::new(idle_limits, PERIOD_NS),
+                idle_limits,
+                run: None,
+                k: 0,
+                dropped: 0,
+                cmd_rx,
+                sample_tx,
+                event_tx,
+            };
+            t.main_loop();
+        })?;
+    Ok(ControlHandle {
+        commands,
+        samples,
+        events,
+        thread,
+    })
+}
+
+struct ControlThread {
+    device: Box<dyn Device>,
+    clock: Clock,
+    supervisor: Supervisor,
+    idle_limits: SupervisorLimits,
+    run: Option<Box<Run>>,
+    k: u64,
+    dropped: u64,
+    cmd_rx: Consumer<ToControl>,
+    sample_tx: Producer<Sample>,
+    event_tx: Producer<Event>,
+}
+
+impl ControlThread {
+    fn main_loop(&mut self) {
+        let mut deadline = now_ns() + PERIOD_NS;
+        loop {
+            let late_ns = match self.clock {
+                Clock::Wall => {
+                    sleep_until(deadline.saturating_sub(SPIN_NS));
+                    let mut now = now_ns();
+                    while now < deadline {
+                        std::hint::spin_loop();
+                        now = now_ns();
+                    }
+                    let late = now - deadline;
+                    // Missed deadlines are skipped, not run in a burst.
+                    deadline += PERIOD_NS * (1 + late / PERIOD_NS);
+                    late
+                }
+                Clock::Virtual => {
+                    if self.run.is_none() {
+                        std::thread::sleep(std::time::Duration::from_millis(1));
+                    }
+                    0
+                }
+            };
+            if !self.commands() {
+                let _ = self.device.safe_state();
+                self.end(End::Stopped);
+                return;
+            }
+            self.period(late_ns);
+        }
+    }
+
+    /// Handle pending commands; false on shutdown.
+    fn commands(&mut self) -> bool {
+        while let Ok(cmd) = self.cmd_rx.pop() {
+            match cmd {
+                ToControl::Start(run) => self.start(run),
+                ToControl::Stop => {
+                    let _ = self.device.safe_state();
+                    self.end(End::Stopped);
+                }
+                ToControl::EStop => {
+                    // E-stop first, bookkeeping after.
+                    let _ = self.device.safe_state();
+                    let f = self.supervisor.estop();
+                    if self.run.is_some() {
+                        self.end(End::EStopped);
+                    } else {
+                        self.emit(Event::Tripped(f));
+                    }
+                }
+                ToControl::Reset => {
+                    if self.run.is_none() {
+                        self.supervisor.reset();
+                        self.emit(Event::Reset);
+                    }
+                }
+                ToControl::Shutdown => return false,
+            }
+        }
+        true
+    }
+
+    fn start(&mut self, run: Box<Run>) {
+        let reason = if self.run.is_some() {
+            Some("a session is already running")
+        } else if self.supervisor.tripped().is_some() {
+            Some("a fault or e-stop is latched; reset first")
+        } else if self.device.arm().is_err() {
+            Some("the device cannot be armed")
+        } else {
+            None
+        };
+        if let Some(reason) = reason {
+            self.emit(Event::Refused { reason, run });
+            return;
+        }
+        self.supervisor.set_limits(run.limits);
+        let id = run.id;
+        self.run = Some(run);
+        self.k = 0;
+        self.dropped = 0;
+        self.emit(Event::Started { id });
+    }
+
+    fn period(&mut self, late_ns: u64) {
+        let m = match self.device.read() {
+            Ok(m) => m,
+            Err(e) => return self.fault(Fault::Device(e)),
+        };
+        if let Err(f) = self.supervisor.check_period(late_ns, &m) {
+            return self.fault(f);
+        }
+        let Some(run) = self.run.as_mut() else {
+            // Idle: the robot stays in its safe state; keep the device's clock going.
+            let _ = self.device.write(&[0.0; JOINTS]);
+            return;
+        };
+        let t_s = self.k as f64 * PERIOD_NS as f64 * 1e-9;
+        let r = run.trajectory.reference(t_s);
+        let y = m.controller_input();
+        let c = run.controller.step(&y, &r);
+        if let Err(f) = self.supervisor.check_command(&c) {
+            return self.fault(f);
+        }
+        if let Err(e) = self.device.write(&c.dp_bar) {
+            return self.fault(Fault::Device(e));
+        }
+        let sample = Sample {
+            k: self.k,
+            t_s,
+            theta_d_deg: r.theta_deg,
+            theta_deg: y.theta_deg,
+            omega_deg_s: y.omega_deg_s,
+            e1_deg: std::array::from_fn(|j| y.theta_deg[j] - r.theta_deg[j]),
+            e2_deg_s: std::array::from_fn(|j| y.omega_deg_s[j] - r.omega_deg_s[j]),
+            u_bar: c.dp_bar,
+            d_hat_deg_s2: c.d_hat_deg_s2,
+        };
+        if self.clock == Clock::Virtual {
+            // Off the wall clock nothing is real-time: wait for the Recorder rather than drop.
+            while self.sample_tx.is_full() && !self.sample_tx.is_abandoned() {
+                std::thread::yield_now();
+            }
+        }
+        if self.sample_tx.push(sample).is_err() {
+            self.dropped += 1;
+        }
+        self.k += 1;
+        if self.k >= run.periods {
+            let _ = self.device.safe_state();
+            self.end(End::Completed);
+        }
+    }
+
+    fn fault(&mut self, f: Fault) {
+        let _ = self.device.safe_state();
+        let first = self.supervisor.tripped().is_none();
+        let f = self.supervisor.trip(f);
+        if self.run.is_some() {
+            self.end(End::Faulted(f));
+        } else if first {
+            self.emit(Event::Tripped(f));
+        }
+    }
+
+    /// End the running session (if any) and hand its run back.
+    fn end(&mut self, end: End) {
+        if let Some(run) = self.run.take() {
+            self.supervisor.set_limits(self.idle_limits);
+            let dropped_samples = self.dropped;
+            self.emit(Event::Done {
+                end,
+                dropped_samples,
+                run,
+            });
+        }
+    }
+
+    fn emit(&mut self, e: Event) {
+        // The event ring is drained by the async side; if it is full the event is lost, and
+        // the run inside it is then freed here — the only way this thread ever frees.
+        let _ = self.event_tx.push(e);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::device::sim::SimDevice;
+    use carpal_control::controllers::{ControllerKind, Gains};
+    use carpal_control::plant::PlantParams;
+    use carpal_control::sim::SimConfig;
+    use carpal_control::trajectory::Disturbance;
+    use std::time::{Duration, Instant};
+
+    fn limits() -> SupervisorLimits {
+        SupervisorLimits::new([40.0; 3], [120.0; 3])
+    }
+
+    fn handle() -> ControlHandle {
+        let device = SimDevice::new(PlantParams::nominal(), 1, Disturbance::None);
+        spawn(Box::new(device), Clock::Virtual, limits()).unwrap()
+    }
+
+    fn run(id: i64, seconds: f64, limits: SupervisorLimits) -> Box<Run> {
+        let sim = SimConfig {
+            plant: PlantParams::nominal(),
+            trajectory: Trajectory::Group1,
+            disturbance: Disturbance::None,
+            duration_s: seconds,
+            seed: 1,
+            bounds: carpal_control::Bounds::PAPER,
+        };
+        Box::new(Run {
+            id,
+            controller: Gains::default_for(ControllerKind::Pid).build(sim.loop_setup()),
+            trajectory: Trajectory::Group1,
+            periods: (seconds * 1000.0) as u64,
+            limits,
+        })
+    }
+
+    /// Drain samples until an event arrives (10 s at most); returns it and the samples seen.
+    fn next_event(h: &mut ControlHandle, samples: &mut Vec<Sample>) -> Event {
+        let t0 = Instant::now();
+        loop {
+            while let Ok(s) = h.samples.pop() {
+                samples.push(s);
+            }
+            if let Ok(e) = h.events.pop() {
+                while let Ok(s) = h.samples.pop() {
+                    samples.push(s);
+                }
+                return e;
+            }
+            assert!(t0.elapsed() < Duration::from_secs(10), "no event");
+            std::thread::yield_now();
+        }
+    }
+
+    fn shutdown(mut h: ControlHandle) {
+        h.commands.push(ToControl::Shutdown).ok().unwrap();
+        h.thread.join().unwrap();
+    }
+
+    #[test]
+    fn a_session_runs_to_completion_and_keeps_every_sample() {
+        let mut h = handle();
+        h.commands
+            .push(ToControl::Start(run(7, 5.0, limits())))
+            .ok()
+            .unwrap();
+        let mut samples = Vec::new();
+        assert!(matches!(
+            next_event(&mut h, &mut samples),
+            Event::Started { id: 7 }
+        ));
+        match next_event(&mut h, &mut samples) {
+            Event::Done {
+                end,
+                dropped_samples,
+                run,
+            } => {
+                assert_eq!(end, End::Completed);
+                assert_eq!(dropped_samples, 0);
+                assert_eq!(run.id, 7);
+            }
+            _ => panic!("expected Done"),
+        }
+        assert_eq!(samples.len(), 5000);
+        assert!(samples.iter().enumerate().all(|(i, s)| s.k == i as u64));
+        // It tracked: the last second's FE error is small.
+        let tail = samples[4000..]
+            .iter()
+            .map(|s| s.e1_deg[0].abs())
+            .fold(0.0, f64::max);
+        assert!(tail < 1.0, "tail error {tail}");
+        shutdown(h);
+    }
+
+    #[test]
+    fn estop_ends_the_session_latches_and_needs_a_reset() {
+        let mut h = handle();
+        h.commands
+            .push(ToControl::Start(run(1, 60.0, limits())))
+            .ok()
+            .unwrap();
+        let mut samples = Vec::new();
+        assert!(matches!(
+            next_event(&mut h, &mut samples),
+            Event::Started { .. }
+        ));
+        let t0 = Instant::now();
+        while samples.len() < 500 {
+            while let Ok(s) = h.samples.pop() {
+                samples.push(s);
+            }
+            assert!(t0.elapsed() < Duration::from_secs(10), "no samples");
+        }
+        h.commands.push(ToControl::EStop).ok().unwrap();
+        match next_event(&mut h, &mut samples) {
+            Event::Done { end, .. } => assert_eq!(end, End::EStopped),
+            _ => panic!("expected Done"),
+        }
+        assert!(samples.len() < 60_000);
+        // Latched: a new start is refused until a reset.
+        h.commands
+            .push(ToControl::Start(run(2, 1.0, limits())))
+            .ok()
+            .unwrap();
+        match next_event(&mut h, &mut samples) {
+            Event::Refused { reason, run } => {
+                assert!(reason.contains("reset"));
+                assert_eq!(run.id, 2);
+            }
+            _ => panic!("expected Refused"),
+        }
+        h.commands.push(ToControl::Reset).ok().unwrap();
+        assert!(matches!(next_event(&mut h, &mut samples), Event::Reset));
+        h.commands
+            .push(ToControl::Start(run(3, 1.0, limits())))
+            .ok()
+            .unwrap();
+        assert!(matches!(
+            next_event(&mut h, &mut samples),
+            Event::Started { id: 3 }
+        ));
+        shutdown(h);
+    }
+
+    #[test]
+    fn a_limit_violation_faults_the_session_with_its_reason() {
+        let mut h = handle();
+        // Group 1 moves FE to −17.6°: a 5° range of motion is left within seconds.
+        let tight = SupervisorLimits::new([5.0; 3], [120.0; 3]);
+        h.commands
+            .push(ToControl::Start(run(4, 60.0, tight)))
+            .ok()
+            .unwrap();
+        let mut samples = Vec::new();
+        assert!(matches!(
+            next_event(&mut h, &mut samples),
+            Event::Started { .. }
+        ));
+        match next_event(&mut h, &mut samples) {
+            Event::Done {
+                end: End::Faulted(Fault::RangeOfMotion { joint, theta_deg }),
+                ..
+            } => {
+                assert_eq!(joint, carpal_control::Joint::FE);
+                assert!(theta_deg.abs() > 5.0);
+            }
+            _ => panic!("expected a range-of-motion fault"),
+        }
+        // Every sample before the fault is kept, and all are inside the limit.
+        assert!(!samples.is_empty() && samples.iter().all(|s| s.theta_deg[0].abs() <= 5.0));
+        shutdown(h);
+    }
+}
