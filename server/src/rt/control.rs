@@ -369,13 +369,54 @@ mod tests {
     use carpal_control::trajectory::Disturbance;
     use std::time::{Duration, Instant};
 
+    use crate::device::{DeviceError, DeviceMeasurement};
+    use std::sync::Arc;
+    use std::sync::atomic::{AtomicBool, Ordering};
+
     fn limits() -> SupervisorLimits {
         SupervisorLimits::new([40.0; 3], [120.0; 3])
     }
 
+    /// The simulated robot, reporting whether its valves are in the safe state.
+    struct Watched {
+        inner: SimDevice,
+        safe: Arc<AtomicBool>,
+    }
+
+    impl Device for Watched {
+        fn read(&mut self) -> Result<DeviceMeasurement, DeviceError> {
+            self.inner.read()
+        }
+        fn write(&mut self, dp_bar: &PerJoint<f64>) -> Result<(), DeviceError> {
+            self.inner.write(dp_bar)
+        }
+        fn safe_state(&mut self) -> Result<(), DeviceError> {
+            self.safe.store(true, Ordering::SeqCst);
+            self.inner.safe_state()
+        }
+        fn arm(&mut self) -> Result<(), DeviceError> {
+            self.safe.store(false, Ordering::SeqCst);
+            self.inner.arm()
+        }
+        fn kind(&self) -> &'static str {
+            "watched-sim"
+        }
+    }
+
+    fn watched() -> (ControlHandle, Arc<AtomicBool>) {
+        let safe = Arc::new(AtomicBool::new(true));
+        let device = Watched {
+            inner: SimDevice::new(PlantParams::nominal(), 1, Disturbance::None),
+            safe: safe.clone(),
+        };
+        (
+            spawn(Box::new(device), Clock::Virtual, limits()).unwrap(),
+            safe,
+        )
+    }
+
     fn handle() -> ControlHandle {
-        let device = SimDevice::new(PlantParams::nominal(), 1, Disturbance::None);
-        spawn(Box::new(device), Clock::Virtual, limits()).unwrap()
+        watched().0
     }
 
     fn run(id: i64, seconds: f64, limits: SupervisorLimits) -> Box<Run> {
@@ -502,6 +543,48 @@ mod tests {
             Event::Started { id: 3 }
         ));
         shutdown(h);
+    }
+
+    #[test]
+    fn every_way_a_session_ends_leaves_the_robot_in_its_safe_state() {
+        for how in ["complete", "stop", "estop"] {
+            let (mut h, safe) = watched();
+            let seconds = if how == "complete" { 1.0 } else { 60.0 };
+            h.commands
+                .push(ToControl::Start(run(1, seconds, limits())))
+                .ok()
+                .unwrap();
+            let mut samples = Vec::new();
+            assert!(matches!(
+                next_event(&mut h, &mut samples),
+                Event::Started { .. }
+            ));
+            if how != "complete" {
+                // A 60 s session cannot finish before we look: it waits for us to drain samples
+                // once its 2048-sample ring is full.
+                assert!(!safe.load(Ordering::SeqCst), "armed for the session");
+            }
+            match how {
+                "stop" => h.commands.push(ToControl::Stop).ok().unwrap(),
+                "estop" => h.commands.push(ToControl::EStop).ok().unwrap(),
+                _ => {}
+            }
+            let end = match next_event(&mut h, &mut samples) {
+                Event::Done { end, .. } => end,
+                _ => panic!("expected Done"),
+            };
+            let want = match how {
+                "complete" => End::Completed,
+                "stop" => End::Stopped,
+                _ => End::EStopped,
+            };
+            assert_eq!(end, want);
+            assert!(
+                safe.load(Ordering::SeqCst),
+                "{how}: robot not in its safe state"
+            );
+            shutdown(h);
+        }
     }
 
     #[test]
