@@ -124,7 +124,7 @@ pub enum Command {
 /// `carpal bench …`.
 #[derive(Subcommand, Debug)]
 pub enum BenchCommand {
-    /// Run the real control loop (simulated robot) at 1 kHz and report wake-up latency
+    /// Run the control loop's timing and work (simulated robot) at 1 kHz and report wake-up latency
     /// p50/p99/p99.9/max and overruns, beside a plain tokio::time::interval loop.
     Rt {
         /// Length of each of the two loops (s).

@@ -1,8 +1,10 @@
-//! `carpal bench rt`: the real control loop (DLFNN-NTSMC on the simulated robot, Group 1) on a
-//! dedicated thread with absolute deadlines at 1 kHz, then, in the same run, a plain
+//! `carpal bench rt`: the control loop's timing (the control thread's deadline wait and spin,
+//! `clock::wait_until`) and its per-period work (DLFNN-NTSMC on the simulated robot, Group 1)
+//! on a dedicated thread with absolute deadlines at 1 kHz, then, in the same run, a plain
 //! `tokio::time::interval` loop doing the same work, and the wake-up latency figures of both.
 
 use super::clock::{RtSetup, make_realtime, now_ns};
+use super::control::{PERIOD_NS, SPIN_NS};
 use super::histogram::Histogram;
 use super::periodic::{LoopStats, run_periodic};
 use crate::device::Device;
@@ -13,11 +15,6 @@ use carpal_control::plant::Preset;
 use carpal_control::sim::SimConfig;
 use carpal_control::trajectory::Trajectory;
 use serde::Serialize;
-
-/// The control period (ns).
-pub const PERIOD_NS: u64 = 1_000_000;
-/// How long before each deadline the control thread stops sleeping and spins (ns).
-pub const SPIN_NS: u64 = 150_000;
 
 /// Figures of one loop. JSON field names are a contract (issue 3).
 #[derive(Clone, Debug, Serialize)]

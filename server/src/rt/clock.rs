@@ -42,6 +42,20 @@ pub fn sleep_until(deadline_ns: u64) {
     }
 }
 
+/// Wait until `deadline_ns`: sleep until `spin_ns` before it, then spin the rest. Returns the
+/// time it woke (≥ the deadline). The spin trades that share of a core for the kernel's
+/// wake-up latency.
+#[inline]
+pub fn wait_until(deadline_ns: u64, spin_ns: u64) -> u64 {
+    sleep_until(deadline_ns.saturating_sub(spin_ns));
+    let mut now = now_ns();
+    while now < deadline_ns {
+        std::hint::spin_loop();
+        now = now_ns();
+    }
+    now
+}
+
 /// What the real-time set-up obtained.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize)]
 pub struct RtSetup {

@@ -8,7 +8,7 @@
 //! controller step, the command check, write ΔP, one [`Sample`] → (idle) keep the robot in its
 //! safe state. A trip or e-stop vents the robot at once and ends the session with its reason.
 
-use super::clock::{make_realtime, now_ns, sleep_until};
+use super::clock::{make_realtime, now_ns, wait_until};
 use super::supervisor::{Fault, Supervisor, SupervisorLimits};
 use crate::device::Device;
 use carpal_control::controllers::AnyController;
@@ -198,13 +198,7 @@ impl ControlThread {
         loop {
             let late_ns = match self.clock {
                 Clock::Wall => {
-                    sleep_until(deadline.saturating_sub(SPIN_NS));
-                    let mut now = now_ns();
-                    while now < deadline {
-                        std::hint::spin_loop();
-                        now = now_ns();
-                    }
-                    let late = now - deadline;
+                    let late = wait_until(deadline, SPIN_NS) - deadline;
                     // Missed deadlines are skipped, not run in a burst.
                     deadline += PERIOD_NS * (1 + late / PERIOD_NS);
                     late
@@ -455,23 +449,31 @@ mod tests {
         }
     }
 
+    fn send(h: &mut ControlHandle, cmd: ToControl) {
+        assert!(h.commands.push(cmd).is_ok(), "command ring full");
+    }
+
+    /// Start `run` and wait for `Started`; returns the samples seen so far.
+    fn start(h: &mut ControlHandle, run: Box<Run>) -> Vec<Sample> {
+        let id = run.id;
+        send(h, ToControl::Start(run));
+        let mut samples = Vec::new();
+        match next_event(h, &mut samples) {
+            Event::Started { id: got } => assert_eq!(got, id),
+            _ => panic!("expected Started"),
+        }
+        samples
+    }
+
     fn shutdown(mut h: ControlHandle) {
-        h.commands.push(ToControl::Shutdown).ok().unwrap();
+        send(&mut h, ToControl::Shutdown);
         h.thread.join().unwrap();
     }
 
     #[test]
     fn a_session_runs_to_completion_and_keeps_every_sample() {
         let mut h = handle();
-        h.commands
-            .push(ToControl::Start(run(7, 5.0, limits())))
-            .ok()
-            .unwrap();
-        let mut samples = Vec::new();
-        assert!(matches!(
-            next_event(&mut h, &mut samples),
-            Event::Started { id: 7 }
-        ));
+        let mut samples = start(&mut h, run(7, 5.0, limits()));
         match next_event(&mut h, &mut samples) {
             Event::Done {
                 end,
@@ -498,15 +500,7 @@ mod tests {
     #[test]
     fn estop_ends_the_session_latches_and_needs_a_reset() {
         let mut h = handle();
-        h.commands
-            .push(ToControl::Start(run(1, 60.0, limits())))
-            .ok()
-            .unwrap();
-        let mut samples = Vec::new();
-        assert!(matches!(
-            next_event(&mut h, &mut samples),
-            Event::Started { .. }
-        ));
+        let mut samples = start(&mut h, run(1, 60.0, limits()));
         let t0 = Instant::now();
         while samples.len() < 500 {
             while let Ok(s) = h.samples.pop() {
@@ -514,17 +508,14 @@ mod tests {
             }
             assert!(t0.elapsed() < Duration::from_secs(10), "no samples");
         }
-        h.commands.push(ToControl::EStop).ok().unwrap();
+        send(&mut h, ToControl::EStop);
         match next_event(&mut h, &mut samples) {
             Event::Done { end, .. } => assert_eq!(end, End::EStopped),
             _ => panic!("expected Done"),
         }
         assert!(samples.len() < 60_000);
         // Latched: a new start is refused until a reset.
-        h.commands
-            .push(ToControl::Start(run(2, 1.0, limits())))
-            .ok()
-            .unwrap();
+        send(&mut h, ToControl::Start(run(2, 1.0, limits())));
         match next_event(&mut h, &mut samples) {
             Event::Refused { reason, run } => {
                 assert!(reason.contains("reset"));
@@ -532,16 +523,9 @@ mod tests {
             }
             _ => panic!("expected Refused"),
         }
-        h.commands.push(ToControl::Reset).ok().unwrap();
+        send(&mut h, ToControl::Reset);
         assert!(matches!(next_event(&mut h, &mut samples), Event::Reset));
-        h.commands
-            .push(ToControl::Start(run(3, 1.0, limits())))
-            .ok()
-            .unwrap();
-        assert!(matches!(
-            next_event(&mut h, &mut samples),
-            Event::Started { id: 3 }
-        ));
+        start(&mut h, run(3, 1.0, limits()));
         shutdown(h);
     }
 
@@ -550,23 +534,15 @@ mod tests {
         for how in ["complete", "stop", "estop"] {
             let (mut h, safe) = watched();
             let seconds = if how == "complete" { 1.0 } else { 60.0 };
-            h.commands
-                .push(ToControl::Start(run(1, seconds, limits())))
-                .ok()
-                .unwrap();
-            let mut samples = Vec::new();
-            assert!(matches!(
-                next_event(&mut h, &mut samples),
-                Event::Started { .. }
-            ));
+            let mut samples = start(&mut h, run(1, seconds, limits()));
             if how != "complete" {
                 // A 60 s session cannot finish before we look: it waits for us to drain samples
                 // once its 2048-sample ring is full.
                 assert!(!safe.load(Ordering::SeqCst), "armed for the session");
             }
             match how {
-                "stop" => h.commands.push(ToControl::Stop).ok().unwrap(),
-                "estop" => h.commands.push(ToControl::EStop).ok().unwrap(),
+                "stop" => send(&mut h, ToControl::Stop),
+                "estop" => send(&mut h, ToControl::EStop),
                 _ => {}
             }
             let end = match next_event(&mut h, &mut samples) {
@@ -592,15 +568,7 @@ mod tests {
         let mut h = handle();
         // Group 1 moves FE to −17.6°: a 5° range of motion is left within seconds.
         let tight = SupervisorLimits::new([5.0; 3], [120.0; 3]);
-        h.commands
-            .push(ToControl::Start(run(4, 60.0, tight)))
-            .ok()
-            .unwrap();
-        let mut samples = Vec::new();
-        assert!(matches!(
-            next_event(&mut h, &mut samples),
-            Event::Started { .. }
-        ));
+        let mut samples = start(&mut h, run(4, 60.0, tight));
         match next_event(&mut h, &mut samples) {
             Event::Done {
                 end: End::Faulted(Fault::RangeOfMotion { joint, theta_deg }),

@@ -5,7 +5,7 @@
 //! sleeps until `spin_ns` before the deadline and busy-waits the rest, which trades that share
 //! of one core for the kernel's wake-up latency.
 
-use super::clock::{now_ns, sleep_until};
+use super::clock::{now_ns, wait_until};
 use super::histogram::Histogram;
 
 /// What one run of the loop measured.
@@ -38,12 +38,7 @@ pub fn run_periodic(period_ns: u64, n: u64, spin_ns: u64, mut work: impl FnMut(u
     let mut k = 0;
     while k < n {
         let deadline = start + k * period_ns;
-        sleep_until(deadline.saturating_sub(spin_ns));
-        let mut woke = now_ns();
-        while woke < deadline {
-            std::hint::spin_loop();
-            woke = now_ns();
-        }
+        let woke = wait_until(deadline, spin_ns);
         let late = woke.saturating_sub(deadline);
         stats.wake.record(late);
         work(k);
