@@ -86,6 +86,14 @@ pub struct SafeRange {
 }
 
 impl SafeRange {
+    /// The hardware's whole range: what a simulation, which has no patient, is held to.
+    pub fn hardware() -> Self {
+        SafeRange {
+            theta_max_deg: PerJointF64::from_array(HARDWARE_THETA_MAX_DEG),
+            theta_v_max_deg_s: PerJointF64::from_array([HARDWARE_THETA_V_MAX_DEG_S; JOINTS]),
+        }
+    }
+
     /// Finite, positive, within the hardware.
     pub fn validate(&self) -> Result<(), String> {
         check_range("limits", &self.theta_max_deg, &self.theta_v_max_deg_s)

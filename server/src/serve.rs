@@ -152,6 +152,7 @@ pub async fn serve(args: ServeArgs) -> Result<(), String> {
         limiter: Arc::new(auth::LoginLimiter::default()),
         tokens: Arc::new(auth::TokenCache::default()),
         shutdown,
+        lab: Arc::new(tokio::sync::Semaphore::new(1)),
     };
     let listener = tokio::net::TcpListener::bind(&args.bind)
         .await

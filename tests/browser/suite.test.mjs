@@ -264,6 +264,39 @@ test('the dashboard', { timeout: 300000 }, async (t0) => {
     await open(`/today`);
     await page.waitForSelector(`tr[data-session="${next.id}"]`);
     await shot('10-today-scheduler');
+    assert.equal(await page.locator('a[href="#/lab"]').count(), 0, 'no lab for a scheduler');
+  });
+
+  await t.test('a researcher compares controllers in the lab: the table is the API\'s, with plots beside it', async () => {
+    assert.equal((await admin.call('POST', '/users', { username: 'rhea', password: 'researcher-pw-1', role: 'researcher' })).status, 201);
+    await page.click('#logout');
+    await page.waitForSelector('form.login');
+    await login('rhea', 'researcher-pw-1');
+    assert.equal(await page.locator('a[href="#/setup"]').count(), 0, 'a researcher schedules nothing');
+    await page.click('a[href="#/lab"]');
+    await page.waitForSelector('#lab-form');
+    // The form refuses what the server would, before sending.
+    await page.fill('#lab-duration', '500');
+    await page.click('#run-compare');
+    assert.match(await page.textContent('#lab-form .problem'), /duration_s must be 1-120 s/);
+    await page.selectOption('#lab-group', '2');
+    await page.fill('#lab-duration', '8');
+    await page.click('#run-compare');
+    await page.waitForSelector('#lab-table thead th:nth-child(5)');
+    const shown = await page.$$eval('#lab-table td[data-metric]', (tds) => tds.map((td) => ({
+      c: td.dataset.controller, j: td.dataset.joint, m: td.dataset.metric, v: td.textContent })));
+    const api = (await admin.call('POST', '/compare', { group: 2, duration_s: 8, seed: 2026, plant: 'nominal' })).json;
+    assert.equal(shown.length, 4 * 3 * 6);
+    for (const x of shown) {
+      const run = api.runs.find((r) => r.controller === x.c);
+      const digits = { t_s_s: 2, max_abs_u_bar: 2, violations: 0 }[x.m] ?? 3;
+      assert.equal(x.v, run.joints[x.j][x.m].toFixed(digits), `${x.c} ${x.j} ${x.m}`);
+    }
+    assert.equal(await page.locator('.lab-plots canvas').count(), 3, 'an error plot per joint beside the table');
+    assert.equal(await page.locator('.lab-result ~ .plot-grid canvas').count(), 6, 'tracking and ΔP per joint');
+    assert.match(await page.textContent('#lab-status'), /4 runs of 8,000 periods/);
+    await shot('11-lab');
+    assert.equal((await admin.call('GET', '/sessions?limit=500')).json.items.filter((x) => x.status === 'running').length, 0, 'nothing moved');
     assert.deepEqual(foreign, [], 'the page asked nothing of any other host');
   });
 });

@@ -4,5 +4,6 @@
 mod app;
 mod auth;
 mod durability;
+mod lab;
 mod sessions;
 mod validation;

@@ -11,6 +11,7 @@ import * as history from './views/history.js';
 import * as setup from './views/setup.js';
 import * as live from './views/live.js';
 import * as report from './views/report.js';
+import * as lab from './views/lab.js';
 
 export const app = {
   user: null,
@@ -22,7 +23,7 @@ export const app = {
 };
 
 const ROUTES = {
-  login, today, patients, history, setup, live, report,
+  login, today, patients, history, setup, live, report, lab,
 };
 
 const NAV = [
@@ -30,6 +31,7 @@ const NAV = [
   { route: 'patients', label: 'Patients', key: 'p' },
   { route: 'setup', label: 'New session', key: 'n', needs: 'schedule' },
   { route: 'live', label: 'Live', key: 'l' },
+  { route: 'lab', label: 'Lab', key: 'c', needs: 'lab' },
 ];
 
 function renderChrome() {

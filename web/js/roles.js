@@ -5,6 +5,7 @@ const RULES = {
   schedule: ['admin', 'therapist', 'scheduler'],
   run: ['admin', 'therapist'], // start, stop, reset the device
   export: ['admin', 'therapist', 'researcher'],
+  lab: ['admin', 'researcher'], // the controller lab (simulation only)
 };
 
 export function can(user, action) {

@@ -6,6 +6,7 @@ pub mod auth;
 pub mod catalog;
 pub mod device;
 pub mod error;
+pub mod lab;
 pub mod live;
 pub mod patients;
 pub mod sessions;
@@ -41,6 +42,8 @@ pub struct AppState {
     pub tokens: Arc<auth::TokenCache>,
     /// Becomes true when the server shuts down (live streams close).
     pub shutdown: tokio::sync::watch::Receiver<bool>,
+    /// One controller-lab comparison at a time (it takes a core while it runs).
+    pub lab: Arc<tokio::sync::Semaphore>,
 }
 
 #[derive(OpenApi)]
@@ -93,6 +96,7 @@ pub fn api() -> (Router<AppState>, utoipa::openapi::OpenApi) {
         .routes(routes!(catalog::preview))
         .routes(routes!(catalog::controllers))
         .routes(routes!(catalog::check))
+        .routes(routes!(lab::compare_controllers))
         .routes(routes!(sessions::create, sessions::list))
         .routes(routes!(sessions::get, sessions::patch, sessions::cancel))
         .routes(routes!(sessions::start))

@@ -24,6 +24,7 @@ pub const FILES: &[(&str, &[u8])] = files![
     "js/roles.js",
     "js/util.js",
     "js/views/history.js",
+    "js/views/lab.js",
     "js/views/live.js",
     "js/views/login.js",
     "js/views/patients.js",
