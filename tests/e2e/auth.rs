@@ -633,3 +633,54 @@ fn the_openapi_document_lists_every_route() {
     assert_eq!(ui.status, 200);
     assert!(ui.content_type.starts_with("text/html"), "{ui:?}");
 }
+
+/// A role that may not act is told so whatever the body holds: the 403 comes before the body is
+/// parsed, so no field error tells it what a valid request would look like.
+#[test]
+fn a_refusal_by_role_comes_before_any_look_at_the_body() {
+    let app = spawn_app();
+    let admin = app.admin();
+    let patient = app.patient(&admin, "P-001");
+    let session = app.schedule(&admin, patient, 5.0);
+    let res = app.user("rex", "researcher");
+    let sched = app.user("sid", "scheduler");
+    let ther = app.user("tia", "therapist");
+    let bad = json!({"code": 7, "no_such_field": true});
+    for (who, token, method, path) in [
+        ("researcher", &res, "POST", "/patients".to_owned()),
+        ("researcher", &res, "PATCH", format!("/patients/{patient}")),
+        ("researcher", &res, "POST", "/sessions".to_owned()),
+        ("researcher", &res, "PATCH", format!("/sessions/{session}")),
+        ("researcher", &res, "POST", "/users".to_owned()),
+        ("scheduler", &sched, "POST", "/compare".to_owned()),
+        ("therapist", &ther, "POST", "/compare".to_owned()),
+        ("therapist", &ther, "POST", "/users".to_owned()),
+    ] {
+        let d = app.send(method, &path, Some(token), &bad).problem(403);
+        assert!(
+            d.starts_with(&format!("a {who} may not ")),
+            "{method} {path}: {d}"
+        );
+        // Not even JSON: still the 403.
+        let r = app.send_raw(
+            method,
+            &path,
+            Some(token),
+            "application/json",
+            b"{oops".to_vec(),
+        );
+        assert_eq!(r.status, 403, "{method} {path}: {}", r.text);
+    }
+    // Nothing changed.
+    let p = app
+        .get(&format!("/patients/{patient}"), Some(&admin))
+        .expect(200);
+    assert_eq!(p["code"], "P-001");
+    assert_eq!(
+        app.get("/users", Some(&admin))
+            .expect(200)
+            .as_array()
+            .map(Vec::len),
+        Some(4)
+    );
+}

@@ -1,8 +1,8 @@
 //! The audit log, for admins: who logged in, started, stopped, e-stopped, reset or exported.
 
 use super::AppState;
-use super::auth::CurrentUser;
 use super::error::{ApiError, ApiQuery, ApiResult, Problem};
+use super::permissions::{Allowed, ReadAudit};
 use crate::store::audit::AuditEntry;
 use axum::Json;
 use axum::extract::State;
@@ -23,10 +23,9 @@ pub struct AuditQuery {
     responses((status = 200, body = Vec<AuditEntry>), (status = 403, body = Problem)))]
 pub async fn audit(
     State(state): State<AppState>,
-    me: CurrentUser,
+    _me: Allowed<ReadAudit>,
     ApiQuery(q): ApiQuery<AuditQuery>,
 ) -> ApiResult<Json<Vec<AuditEntry>>> {
-    me.require(&[], "read the audit log")?;
     let limit = q.limit.unwrap_or(100);
     if !(1..=1000).contains(&limit) {
         return Err(ApiError::Invalid(format!(

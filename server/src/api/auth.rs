@@ -4,6 +4,7 @@
 
 use super::AppState;
 use super::error::{ApiError, ApiJson, ApiResult};
+use super::permissions::{Allowed, CreateUsers, ListUsers};
 use crate::model::Role;
 use crate::store::users::User;
 use argon2::Argon2;
@@ -305,10 +306,9 @@ pub struct NewUser {
               (status = 409, body = super::error::Problem), (status = 422, body = super::error::Problem)))]
 pub async fn create_user(
     State(state): State<AppState>,
-    me: CurrentUser,
+    me: Allowed<CreateUsers>,
     ApiJson(body): ApiJson<NewUser>,
 ) -> ApiResult<(StatusCode, Json<User>)> {
-    me.require(&[], "create users")?;
     let name_ok = !body.username.is_empty()
         && body.username.len() <= 64
         && body
@@ -362,8 +362,7 @@ pub async fn create_user(
     responses((status = 200, body = Vec<User>), (status = 403, body = super::error::Problem)))]
 pub async fn list_users(
     State(state): State<AppState>,
-    me: CurrentUser,
+    _me: Allowed<ListUsers>,
 ) -> ApiResult<Json<Vec<User>>> {
-    me.require(&[], "list users")?;
     Ok(Json(state.store.users().await?))
 }

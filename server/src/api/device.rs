@@ -3,7 +3,8 @@
 use super::AppState;
 use super::auth::CurrentUser;
 use super::error::{ApiError, ApiResult, Problem};
-use crate::model::{LoopTiming, Role};
+use super::permissions::{Allowed, ResetDevice};
+use crate::model::LoopTiming;
 use crate::session::device_timing;
 use axum::Json;
 use axum::extract::State;
@@ -118,8 +119,10 @@ pub async fn estop(State(state): State<AppState>, me: CurrentUser) -> ApiResult<
 /// Clear a latched e-stop or fault. Never starts motion.
 #[utoipa::path(post, path = "/device/reset", tag = "device",
     responses((status = 200, body = DeviceInfo), (status = 403, body = Problem), (status = 409, body = Problem)))]
-pub async fn reset(State(state): State<AppState>, me: CurrentUser) -> ApiResult<Json<DeviceInfo>> {
-    me.require(&[Role::Therapist], "reset the device")?;
+pub async fn reset(
+    State(state): State<AppState>,
+    me: Allowed<ResetDevice>,
+) -> ApiResult<Json<DeviceInfo>> {
     state
         .robot
         .reset()

@@ -2,10 +2,10 @@
 //! simulations off the control thread and never moves the robot.
 
 use super::AppState;
-use super::auth::CurrentUser;
 use super::error::{ApiError, ApiJson, ApiResult, Problem};
+use super::permissions::{Allowed, CompareControllers};
 use crate::experiment::{DEFAULT_SEED, run_one};
-use crate::model::{ByJoint, Role, SessionBounds};
+use crate::model::{ByJoint, SessionBounds};
 use crate::session::plan;
 use axum::Json;
 use axum::extract::State;
@@ -264,10 +264,9 @@ fn compare(p: Plan) -> Result<CompareReport, String> {
         (status = 422, body = Problem)))]
 pub async fn compare_controllers(
     State(state): State<AppState>,
-    me: CurrentUser,
+    _me: Allowed<CompareControllers>,
     ApiJson(req): ApiJson<CompareRequest>,
 ) -> ApiResult<Json<CompareReport>> {
-    me.require(&[Role::Researcher], "compare controllers")?;
     let plan = plan_of(req).map_err(ApiError::Invalid)?;
     let _turn = state
         .lab

@@ -9,6 +9,7 @@ pub mod error;
 pub mod lab;
 pub mod live;
 pub mod patients;
+pub mod permissions;
 pub mod sessions;
 pub mod web;
 

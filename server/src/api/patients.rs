@@ -3,8 +3,9 @@
 use super::AppState;
 use super::auth::CurrentUser;
 use super::error::{ApiError, ApiJson, ApiQuery, ApiResult, Id, Problem};
+use super::permissions::{Allowed, CreatePatients, DeletePatients, EditPatients};
 use super::sessions::{Page, Paging};
-use crate::model::{Role, SafeRange};
+use crate::model::SafeRange;
 use crate::store::patients::{DeleteError, Patient};
 use crate::store::sessions::{Filter, Session};
 use axum::Json;
@@ -12,9 +13,6 @@ use axum::extract::State;
 use axum::http::StatusCode;
 use serde::Deserialize;
 use utoipa::{IntoParams, ToSchema};
-
-/// Who may change patients.
-const EDITORS: &[Role] = &[Role::Therapist];
 
 /// A patient to create.
 #[derive(Deserialize, ToSchema)]
@@ -67,10 +65,9 @@ fn taken(code: &str) -> ApiError {
     responses((status = 201, body = Patient), (status = 409, body = Problem), (status = 422, body = Problem)))]
 pub async fn create(
     State(state): State<AppState>,
-    me: CurrentUser,
+    _me: Allowed<CreatePatients>,
     ApiJson(body): ApiJson<NewPatient>,
 ) -> ApiResult<(StatusCode, Json<Patient>)> {
-    me.require(EDITORS, "create patients")?;
     check_code(&body.code)?;
     check_notes(&body.notes)?;
     body.limits.validate().map_err(ApiError::Invalid)?;
@@ -139,11 +136,10 @@ pub async fn get(
     responses((status = 200, body = Patient), (status = 404, body = Problem), (status = 422, body = Problem)))]
 pub async fn patch(
     State(state): State<AppState>,
-    me: CurrentUser,
+    _me: Allowed<EditPatients>,
     Id(id): Id,
     ApiJson(body): ApiJson<PatientPatch>,
 ) -> ApiResult<Json<Patient>> {
-    me.require(EDITORS, "edit patients")?;
     let mut p = find(&state, id).await?;
     if let Some(code) = body.code {
         check_code(&code)?;
@@ -170,10 +166,9 @@ pub async fn patch(
     responses((status = 204), (status = 404, body = Problem), (status = 409, body = Problem)))]
 pub async fn delete(
     State(state): State<AppState>,
-    me: CurrentUser,
+    _me: Allowed<DeletePatients>,
     Id(id): Id,
 ) -> ApiResult<StatusCode> {
-    me.require(EDITORS, "delete patients")?;
     match state.store.delete_patient(id).await {
         Ok(()) => Ok(StatusCode::NO_CONTENT),
         Err(DeleteError::NotFound) => Err(ApiError::NotFound(format!("no patient {id}"))),

@@ -4,7 +4,11 @@ use super::AppState;
 use super::auth::CurrentUser;
 use super::error::{ApiError, ApiJson, ApiQuery, ApiResult, Id, Problem};
 use super::patients::find as find_patient;
-use crate::model::{Role, SessionBounds, Status};
+use super::permissions::{
+    Allowed, CancelSessions, ExportSamples, RescheduleSessions, ScheduleSessions, StartMotion,
+    StopSessions,
+};
+use crate::model::{SessionBounds, Status};
 use crate::rt::control::{Run, Sample};
 use crate::rt::supervisor::SupervisorLimits;
 use crate::session::plan;
@@ -18,11 +22,6 @@ use axum::response::{IntoResponse, Response};
 use serde::{Deserialize, Serialize};
 use std::fmt::Write as _;
 use utoipa::{IntoParams, ToSchema};
-
-/// Who may schedule.
-const SCHEDULERS: &[Role] = &[Role::Therapist, Role::Scheduler];
-/// Who may move the robot.
-const OPERATORS: &[Role] = &[Role::Therapist];
 
 /// A page of results.
 #[derive(Serialize, ToSchema)]
@@ -105,10 +104,9 @@ fn parse_time(what: &str, s: &str) -> ApiResult<String> {
     responses((status = 201, body = Session), (status = 422, body = Problem)))]
 pub async fn create(
     State(state): State<AppState>,
-    me: CurrentUser,
+    me: Allowed<ScheduleSessions>,
     ApiJson(body): ApiJson<NewSession>,
 ) -> ApiResult<(StatusCode, Json<Session>)> {
-    me.require(SCHEDULERS, "schedule sessions")?;
     let patient = state
         .store
         .patient(body.patient_id)
@@ -251,11 +249,10 @@ fn not_in(s: &Session, want: &str) -> ApiError {
     responses((status = 200, body = Session), (status = 404, body = Problem), (status = 409, body = Problem)))]
 pub async fn patch(
     State(state): State<AppState>,
-    me: CurrentUser,
+    _me: Allowed<RescheduleSessions>,
     Id(id): Id,
     ApiJson(body): ApiJson<Reschedule>,
 ) -> ApiResult<Json<Session>> {
-    me.require(SCHEDULERS, "reschedule sessions")?;
     let s = find(&state, id).await?;
     let t = parse_time("scheduled_for", &body.scheduled_for)?;
     if !state.store.reschedule(id, &t).await? {
@@ -269,10 +266,9 @@ pub async fn patch(
     responses((status = 200, body = Session), (status = 404, body = Problem), (status = 409, body = Problem)))]
 pub async fn cancel(
     State(state): State<AppState>,
-    me: CurrentUser,
+    _me: Allowed<CancelSessions>,
     Id(id): Id,
 ) -> ApiResult<Json<Session>> {
-    me.require(SCHEDULERS, "cancel sessions")?;
     let s = find(&state, id).await?;
     if !state
         .store
@@ -290,10 +286,9 @@ pub async fn cancel(
               (status = 409, body = Problem)))]
 pub async fn start(
     State(state): State<AppState>,
-    me: CurrentUser,
+    me: Allowed<StartMotion>,
     Id(id): Id,
 ) -> ApiResult<Json<Session>> {
-    me.require(OPERATORS, "start motion")?;
     let s = find(&state, id).await?;
     if s.status != Status::Scheduled {
         return Err(not_in(&s, "scheduled"));
@@ -359,10 +354,9 @@ pub async fn start(
     responses((status = 200, body = Session), (status = 404, body = Problem), (status = 409, body = Problem)))]
 pub async fn stop(
     State(state): State<AppState>,
-    me: CurrentUser,
+    me: Allowed<StopSessions>,
     Id(id): Id,
 ) -> ApiResult<Json<Session>> {
-    me.require(OPERATORS, "stop sessions")?;
     let s = find(&state, id).await?;
     if s.status != Status::Running {
         return Err(not_in(&s, "running"));
@@ -401,10 +395,9 @@ pub fn csv_header() -> String {
     responses((status = 200, content_type = "text/csv", body = String), (status = 404, body = Problem)))]
 pub async fn samples_csv(
     State(state): State<AppState>,
-    me: CurrentUser,
+    me: Allowed<ExportSamples>,
     Id(id): Id,
 ) -> ApiResult<Response> {
-    me.require(&[Role::Therapist, Role::Researcher], "export samples")?;
     find(&state, id).await?;
     state
         .store
