@@ -8,10 +8,11 @@ import { fileURLToPath } from 'node:url';
 export const ROOT = join(dirname(fileURLToPath(import.meta.url)), '..', '..');
 export const ADMIN_PASSWORD = 'admin-password-1';
 
-export async function startServer({ clock = 'virtual' } = {}) {
+// extra: more `carpal serve` arguments (e.g. ['--device', 'serial:/dev/pts/3']).
+export async function startServer({ clock = 'virtual', extra = [] } = {}) {
   const bin = process.env.CARPAL_BIN || join(ROOT, 'target', 'debug', 'carpal');
   const dir = mkdtempSync(join(tmpdir(), 'carpal-browser-'));
-  const child = spawn(bin, ['serve', '--bind', '127.0.0.1:0', '--clock', clock, '--db', join(dir, 'carpal.db')], {
+  const child = spawn(bin, ['serve', '--bind', '127.0.0.1:0', '--clock', clock, '--db', join(dir, 'carpal.db'), ...extra], {
     env: { ...process.env, CARPAL_ADMIN_PASSWORD: ADMIN_PASSWORD, RUST_LOG: process.env.RUST_LOG || 'warn' },
     stdio: ['ignore', 'pipe', 'pipe'],
   });

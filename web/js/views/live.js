@@ -134,7 +134,8 @@ export async function render(main, { parts, app }) {
     counters.replaceChildren(
       h('span', `samples received ${m.stats.received.toLocaleString()}`),
       h('span', { class: m.stats.gapSamples ? 'warn' : '' }, `not shown (slow display) ${m.stats.gapSamples.toLocaleString()}`),
-      h('small.muted', 'The recording on the server keeps every sample.'));
+      h('small.muted', 'The recording on the server keeps every sample.'),
+      linkLine(app.device));
     counters.dataset.received = m.stats.received;
   }
   const listener = (m) => {
@@ -156,4 +157,14 @@ export async function render(main, { parts, app }) {
     app.listeners.delete(listener);
     plots.forEach((u) => u.dispose());
   };
+}
+
+// The serial link's counters (GET /device, refreshed every 3 s); nothing for the simulated robot.
+function linkLine(d) {
+  if (d?.mode !== 'serial' || !d.link) return null;
+  const { measurements, lost, rejected, reconnects } = d.link;
+  const share = measurements + lost ? (100 * lost) / (measurements + lost) : 0;
+  return h(`span#link-counters${lost || rejected || reconnects ? '.warn' : ''}`,
+    `serial link: ${measurements.toLocaleString()} frames, ${lost.toLocaleString()} lost (${share.toFixed(2)} %), `
+    + `${rejected.toLocaleString()} rejected, ${reconnects} reconnects`);
 }
