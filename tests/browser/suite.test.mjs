@@ -30,6 +30,7 @@ before(async () => {
   page.setDefaultTimeout(15000);
   page.on('request', (r) => { if (!r.url().startsWith(server.base) && !r.url().startsWith('data:')) foreign.push(r.url()); });
   page.on('pageerror', (e) => { console.error('page error:', e.message); });
+  page.on('dialog', (d) => d.accept()); // every confirm() is answered yes
 });
 
 after(async () => {
@@ -238,8 +239,40 @@ test('the dashboard', { timeout: 300000 }, async (t0) => {
     await shot('09b-live-fault');
   });
 
-  await t.test('a scheduler is offered no start control', async () => {
-    assert.equal((await admin.call('POST', '/users', { username: 'sam', password: 'scheduler-pw-1', role: 'scheduler' })).status, 201);
+  await t.test('an admin adds a user; a patient without sessions can be deleted, one with history is kept', async () => {
+    await page.click('a[href="#/users"]');
+    await page.waitForSelector('#users tr[data-user="admin"]');
+    await page.fill('#new-username', 'sam');
+    await page.fill('#new-password', 'short');
+    await page.selectOption('#new-role', 'scheduler');
+    await page.click('#add-user');
+    assert.equal(await page.textContent('.user-form .problem'), 'password must have at least 8 characters');
+    await page.fill('#new-password', 'scheduler-pw-1');
+    await page.click('#add-user');
+    await page.waitForSelector('#users tr[data-user="sam"]');
+    const sam = (await admin.call('GET', '/users')).json.find((u) => u.username === 'sam');
+    assert.equal(sam.role, 'scheduler');
+    await page.fill('#new-username', 'sam');
+    await page.fill('#new-password', 'another-pw-1');
+    await page.click('#add-user');
+    await page.waitForSelector('.user-form .problem:not([hidden])');
+    assert.match(await page.textContent('.user-form .problem'), /sam/, 'a taken name: the server says so');
+    await shot('10a-users');
+
+    const temp = (await admin.call('POST', '/patients', { code: 'P-TEMP', notes: '',
+      limits: { theta_max_deg: { FE: 10, AA: 10, PS: 10 }, theta_v_max_deg_s: { FE: 20, AA: 20, PS: 20 } } })).json;
+    await open(`/patients/${temp.id}/edit`);
+    await page.click('#delete-patient');
+    await page.waitForURL(/#\/patients$/);
+    assert.equal((await admin.call('GET', `/patients/${temp.id}`)).status, 404);
+    await open(`/patients/${patientId}/edit`);
+    await page.click('#delete-patient');
+    await page.waitForSelector('.patient-form .problem:not([hidden])');
+    assert.match(await page.textContent('.patient-form .problem'), /sessions on record; the history is kept/);
+    assert.equal((await admin.call('GET', `/patients/${patientId}`)).status, 200);
+  });
+
+  await t.test('a scheduler is offered no start control, and reschedules', async () => {
     const next = (await admin.call('POST', '/sessions', { patient_id: patientId, trajectory: 'hold', controller: 'pid', duration_s: 30,
       bounds: { target: 'error', theta_max_deg: { FE: 5, AA: 5, PS: 5 }, theta_v_max_deg_s: { FE: 10, AA: 10, PS: 10 } } })).json;
     await page.click('#logout');
@@ -251,6 +284,18 @@ test('the dashboard', { timeout: 300000 }, async (t0) => {
     await page.waitForSelector(`tr[data-session="${next.id}"]`);
     assert.equal(await page.locator('button.start').count(), 0, 'no start button on Today');
     assert.ok(await page.isVisible(`tr[data-session="${next.id}"] button:has-text("Cancel")`), 'may cancel');
+    // Reschedule a few minutes later (earlier near midnight), staying today.
+    const to = new Date(next.scheduled_for);
+    to.setSeconds(0, 0);
+    to.setMinutes(to.getMinutes() + (to.getHours() === 23 && to.getMinutes() > 50 ? -5 : 5));
+    const pad = (x) => String(x).padStart(2, '0');
+    const local = `${to.getFullYear()}-${pad(to.getMonth() + 1)}-${pad(to.getDate())}T${pad(to.getHours())}:${pad(to.getMinutes())}`;
+    await page.click(`tr[data-session="${next.id}"] button.reschedule`);
+    await page.fill(`tr[data-session="${next.id}"] input.when`, local);
+    await page.click(`tr[data-session="${next.id}"] button.save-time`);
+    await page.waitForFunction(() => /moved to/.test(document.getElementById('toast')?.textContent || ''));
+    const moved = (await admin.call('GET', `/sessions/${next.id}`)).json;
+    assert.equal(Date.parse(moved.scheduled_for), to.getTime(), `${moved.scheduled_for} vs ${to.toISOString()}`);
     await open(`/setup?patient=${patientId}`);
     await page.waitForSelector('#schedule');
     assert.equal(await page.locator('#start-now').count(), 0, 'no start-now in set-up');

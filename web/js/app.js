@@ -12,6 +12,7 @@ import * as setup from './views/setup.js';
 import * as live from './views/live.js';
 import * as report from './views/report.js';
 import * as lab from './views/lab.js';
+import * as users from './views/users.js';
 
 export const app = {
   user: null,
@@ -23,7 +24,7 @@ export const app = {
 };
 
 const ROUTES = {
-  login, today, patients, history, setup, live, report, lab,
+  login, today, patients, history, setup, live, report, lab, users,
 };
 
 const NAV = [
@@ -32,6 +33,7 @@ const NAV = [
   { route: 'setup', label: 'New session', key: 'n', needs: 'schedule' },
   { route: 'live', label: 'Live', key: 'l' },
   { route: 'lab', label: 'Lab', key: 'c', needs: 'lab' },
+  { route: 'users', label: 'Users', key: 'u', needs: 'manageUsers' },
 ];
 
 function renderChrome() {

@@ -6,6 +6,7 @@ const RULES = {
   run: ['admin', 'therapist'], // start, stop, reset the device
   export: ['admin', 'therapist', 'researcher'],
   lab: ['admin', 'researcher'], // the controller lab (simulation only)
+  manageUsers: ['admin'],
 };
 
 export function can(user, action) {

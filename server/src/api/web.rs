@@ -31,6 +31,7 @@ pub const FILES: &[(&str, &[u8])] = files![
     "js/views/report.js",
     "js/views/setup.js",
     "js/views/today.js",
+    "js/views/users.js",
     "vendor/README",
     "vendor/uPlot.LICENSE",
     "vendor/uPlot.esm.js",

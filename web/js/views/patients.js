@@ -1,5 +1,5 @@
 // Patients: the list with search, and the create/edit form with the safe range per joint.
-import { get, post, patch, JOINTS, JOINT_NAMES, HW_THETA_MAX, HW_OMEGA_MAX } from '../api.js';
+import { get, post, patch, del, JOINTS, JOINT_NAMES, HW_THETA_MAX, HW_OMEGA_MAX } from '../api.js';
 import { h, problemBox, toast } from '../util.js';
 import { can } from '../roles.js';
 import { navigate } from '../app.js';
@@ -100,6 +100,16 @@ function form(main, app, patient) {
     h('table.form-grid', h('thead', h('tr', h('th', 'Joint'), h('th', 'θ̄ max angle'), h('th', 'θ̄v max speed'))), h('tbody', rows)),
     problem,
     h('div.buttons', h('button.primary#save-patient', { type: 'submit' }, 'Save'),
-      h('a.button.secondary', { href: patient ? `#/history/${patient.id}` : '#/patients' }, 'Cancel'))));
+      h('a.button.secondary', { href: patient ? `#/history/${patient.id}` : '#/patients' }, 'Cancel'),
+      // The server keeps every patient with sessions on record and says so (409).
+      patient ? h('button.danger-outline#delete-patient', { type: 'button', onclick: async () => {
+        if (!confirm(`Delete ${patient.code}? This cannot be undone.`)) return;
+        problem.show(null);
+        try {
+          await del(`/patients/${patient.id}`);
+          toast(`Deleted ${patient.code}`);
+          navigate('#/patients');
+        } catch (e) { problem.show(e); }
+      } }, 'Delete patient') : null)));
   code.focus();
 }

@@ -1,5 +1,5 @@
 // Today: the day's sessions in time order, with what the role may do to each.
-import { get, post, del } from '../api.js';
+import { get, post, patch, del } from '../api.js';
 import { h, fmtTime, statusBadge, toast, trajName } from '../util.js';
 import { can } from '../roles.js';
 import { navigate } from '../app.js';
@@ -44,6 +44,7 @@ export async function render(main, { app }) {
       }, 'Start'));
     }
     if (s.status === 'scheduled' && can(app.user, 'schedule')) {
+      actions.push(h('button.secondary.reschedule', { type: 'button', onclick: (ev) => reschedule(ev.currentTarget, s) }, 'Reschedule'));
       actions.push(h('button.secondary', {
         type: 'button',
         onclick: async () => {
@@ -68,4 +69,22 @@ export async function render(main, { app }) {
   main.append(h('table.list',
     h('thead', h('tr', ['Time', 'Patient', 'Trajectory', 'Controller', 'Duration', 'Status', ''].map((c) => h('th', c)))),
     h('tbody', rows)));
+}
+
+// A local date-time input in place of the button; Save sends it, the server's refusal is shown.
+function reschedule(btn, s) {
+  const pad = (n) => String(n).padStart(2, '0');
+  const d = new Date(s.scheduled_for);
+  const when = h('input.when', { type: 'datetime-local', 'aria-label': `New time for session ${s.id}`,
+    value: `${d.getFullYear()}-${pad(d.getMonth() + 1)}-${pad(d.getDate())}T${pad(d.getHours())}:${pad(d.getMinutes())}` });
+  const save = h('button.primary.save-time', { type: 'button', onclick: async () => {
+    if (!when.value) { toast('Pick a time first.', 'error'); return; }
+    try {
+      await patch(`/sessions/${s.id}`, { scheduled_for: new Date(when.value).toISOString() });
+      toast(`Session ${s.id} moved to ${new Date(when.value).toLocaleString()}`);
+      navigate('#/today');
+    } catch (e) { toast(e.message, 'error'); }
+  } }, 'Save');
+  btn.replaceWith(when, save);
+  when.focus();
 }
