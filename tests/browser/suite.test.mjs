@@ -12,6 +12,7 @@ const ART = join(ROOT, 'tests', 'browser', 'artifacts');
 mkdirSync(ART, { recursive: true });
 let server; let admin; let ctx; let page; let profile;
 const foreign = []; // requests to anywhere but the server
+const apiRequests = []; // every request the page (and its workers) made to the API
 // A full page load of a route (a hash-only change to the current URL would not re-render).
 const open = async (hash) => { await page.goto(`${server.base}/?load=${Date.now()}#${hash}`); };
 const shot = (name) => page.screenshot({ path: join(ART, `${name}.png`), fullPage: true });
@@ -29,6 +30,7 @@ before(async () => {
   page = ctx.pages()[0] || await ctx.newPage();
   page.setDefaultTimeout(15000);
   page.on('request', (r) => { if (!r.url().startsWith(server.base) && !r.url().startsWith('data:')) foreign.push(r.url()); });
+  page.on('request', (r) => { if (r.url().startsWith(`${server.base}/api/v1/`)) apiRequests.push(r); });
   page.on('pageerror', (e) => { console.error('page error:', e.message); });
   page.on('dialog', (d) => d.accept()); // every confirm() is answered yes
 });
@@ -343,5 +345,20 @@ test('the dashboard', { timeout: 300000 }, async (t0) => {
     await shot('11-lab');
     assert.equal((await admin.call('GET', '/sessions?limit=500')).json.items.filter((x) => x.status === 'running').length, 0, 'nothing moved');
     assert.deepEqual(foreign, [], 'the page asked nothing of any other host');
+  });
+
+  await t.test('every API request the page made was authenticated by the session cookie alone', async () => {
+    let checked = 0;
+    for (const r of apiRequests) {
+      const res = await r.response();
+      const path = new URL(r.url()).pathname;
+      // Signing in, and the sign-in checks before it or after a logout, carry no session.
+      if (path === '/api/v1/auth/login' || res?.status() === 401) continue;
+      const headers = await r.allHeaders();
+      assert.match(headers.cookie || '', /carpal_session=/, `${r.method()} ${path}`);
+      assert.equal(headers.authorization, undefined, `${r.method()} ${path}: no bearer token`);
+      checked++;
+    }
+    assert.ok(checked > 50, `${checked} requests checked`);
   });
 });
