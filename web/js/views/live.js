@@ -101,7 +101,9 @@ export async function render(main, { parts, app }) {
     raf = requestAnimationFrame(frame);
     if (!pending && app.worker) {
       pending = true;
-      app.worker.postMessage({ type: 'snap', width: Math.max(200, dpEl.clientWidth), windowS: WINDOW_S, since: drawn });
+      // Columns as wide as the narrow plots' pixels (min and max each), also for the wide ΔP plot:
+      // a third of the points to draw at 1600 px, with every excursion still shown.
+      app.worker.postMessage({ type: 'snap', width: Math.max(200, grid.firstChild.clientWidth), windowS: WINDOW_S, since: drawn });
     }
   }
   function onSnap(m) {
