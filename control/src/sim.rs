@@ -57,79 +57,80 @@ impl SimConfig {
     }
 }
 
-/// The full-rate signals of one joint.
-#[derive(Clone, Debug, Default, PartialEq)]
-pub struct JointSignals {
+/// Signals recorded per joint, the fields of [`JointSignals`].
+const SIGNALS: usize = 8;
+
+/// The full-rate signals of one joint, borrowed from a [`Trace`].
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct JointSignals<'a> {
     /// θd (deg).
-    pub theta_d_deg: Vec<f64>,
+    pub theta_d_deg: &'a [f64],
     /// Measured θ (deg).
-    pub theta_deg: Vec<f64>,
+    pub theta_deg: &'a [f64],
     /// Measured θ̇ (deg/s).
-    pub omega_deg_s: Vec<f64>,
+    pub omega_deg_s: &'a [f64],
     /// e1 = θ − θd (deg).
-    pub e1_deg: Vec<f64>,
+    pub e1_deg: &'a [f64],
     /// The true error θ_true − θd (deg), which only a simulation knows (no sensor noise or
     /// quantisation).
-    pub e1_true_deg: Vec<f64>,
+    pub e1_true_deg: &'a [f64],
     /// e2 = θ̇ − θ̇d (deg/s).
-    pub e2_deg_s: Vec<f64>,
+    pub e2_deg_s: &'a [f64],
     /// u = ΔP (bar).
-    pub u_bar: Vec<f64>,
+    pub u_bar: &'a [f64],
     /// D̂ (deg/s²).
-    pub d_hat_deg_s2: Vec<f64>,
-}
-
-impl JointSignals {
-    /// `n` samples of 0 in every signal.
-    fn zeroed(n: usize) -> Self {
-        let v = || vec![0.0; n];
-        JointSignals {
-            theta_d_deg: v(),
-            theta_deg: v(),
-            omega_deg_s: v(),
-            e1_deg: v(),
-            e1_true_deg: v(),
-            e2_deg_s: v(),
-            u_bar: v(),
-            d_hat_deg_s2: v(),
-        }
-    }
-
-    /// The first `n` samples of every signal, in field order, for writing.
-    fn columns_mut(&mut self, n: usize) -> [&mut [f64]; 8] {
-        [
-            &mut self.theta_d_deg[..n],
-            &mut self.theta_deg[..n],
-            &mut self.omega_deg_s[..n],
-            &mut self.e1_deg[..n],
-            &mut self.e1_true_deg[..n],
-            &mut self.e2_deg_s[..n],
-            &mut self.u_bar[..n],
-            &mut self.d_hat_deg_s2[..n],
-        ]
-    }
+    pub d_hat_deg_s2: &'a [f64],
 }
 
 /// A whole run.
+///
+/// The 24 signals (8 per joint, in [`JointSignals`] field order, FE then AA then PS) live
+/// column after column in one buffer. One allocation instead of 24: glibc's malloc keeps a
+/// single freed 11.5 MB block and hands it to the next run, while 24 separate 480 kB
+/// columns went back to the kernel after every run and the next run page-faulted them in
+/// again, about 2 900 faults and 5 ms per 60 s run (docs/reproduction.md, Speed).
 #[derive(Clone, Debug, PartialEq)]
 pub struct Trace {
     /// Sampling period (s); sample k is at t = k·dt_s.
     pub dt_s: f64,
-    /// Per joint, FE, AA, PS.
-    pub joints: PerJoint<JointSignals>,
     /// Constraint-term hits reported by the controller (periods).
     pub constraint_hits: usize,
+    /// Samples per signal.
+    n: usize,
+    /// Signal `s` of joint `j` is `data[(j·SIGNALS + s)·n..][..n]`.
+    data: Vec<f64>,
 }
 
 impl Trace {
     /// Number of samples.
     pub fn len(&self) -> usize {
-        self.joints[0].e1_deg.len()
+        self.n
     }
 
     /// True when no sample was taken.
     pub fn is_empty(&self) -> bool {
         self.len() == 0
+    }
+
+    /// The signals of joint `j` (0 FE, 1 AA, 2 PS).
+    pub fn joint(&self, j: usize) -> JointSignals<'_> {
+        let n = self.n;
+        let col = |s: usize| &self.data[(j * SIGNALS + s) * n..][..n];
+        JointSignals {
+            theta_d_deg: col(0),
+            theta_deg: col(1),
+            omega_deg_s: col(2),
+            e1_deg: col(3),
+            e1_true_deg: col(4),
+            e2_deg_s: col(5),
+            u_bar: col(6),
+            d_hat_deg_s2: col(7),
+        }
+    }
+
+    /// The signals of every joint, FE, AA, PS.
+    pub fn joints(&self) -> PerJoint<JointSignals<'_>> {
+        std::array::from_fn(|j| self.joint(j))
     }
 
     /// The metrics of every joint, on the measured angle (as hardware would score it).
@@ -145,31 +146,43 @@ impl Trace {
 
     fn metrics_of(&self, cfg: &MetricsConfig, truth: bool) -> PerJoint<JointMetrics> {
         std::array::from_fn(|j| {
-            let s = &self.joints[j];
+            let s = self.joint(j);
             joint_metrics(
                 cfg,
                 &JointTrace {
                     joint: crate::Joint::ALL[j],
-                    e1_deg: if truth { &s.e1_true_deg } else { &s.e1_deg },
-                    e2_deg_s: &s.e2_deg_s,
-                    theta_deg: &s.theta_deg,
-                    omega_deg_s: &s.omega_deg_s,
-                    u_bar: &s.u_bar,
+                    e1_deg: if truth { s.e1_true_deg } else { s.e1_deg },
+                    e2_deg_s: s.e2_deg_s,
+                    theta_deg: s.theta_deg,
+                    omega_deg_s: s.omega_deg_s,
+                    u_bar: s.u_bar,
                 },
             )
         })
     }
 }
 
+/// `data` cut into the trace's columns of `n` samples, per joint in [`JointSignals`] order.
+fn columns_mut(data: &mut [f64], n: usize) -> PerJoint<[&mut [f64]; SIGNALS]> {
+    let mut rest = data;
+    std::array::from_fn(|_| {
+        std::array::from_fn(|_| {
+            let (col, tail) = std::mem::take(&mut rest).split_at_mut(n);
+            rest = tail;
+            col
+        })
+    })
+}
+
 /// Run `controller` on the experiment and record every period.
 pub fn run(cfg: &SimConfig, controller: &mut impl Controller) -> Trace {
     let n = cfg.steps();
     let mut plant = Plant::new(cfg.plant, cfg.seed);
-    let mut joints: PerJoint<JointSignals> = std::array::from_fn(|_| JointSignals::zeroed(n));
+    let mut data = vec![0.0; JOINTS * SIGNALS * n];
     let mut constraint_hits = 0;
     let dt = cfg.plant.dt_s;
     {
-        let mut cols = joints.each_mut().map(|s| s.columns_mut(n));
+        let mut cols = columns_mut(&mut data, n);
         for k in 0..n {
             let t = k as f64 * dt;
             let y = plant.measure();
@@ -195,7 +208,85 @@ pub fn run(cfg: &SimConfig, controller: &mut impl Controller) -> Trace {
     }
     Trace {
         dt_s: dt,
-        joints,
         constraint_hits,
+        n,
+        data,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::controllers::{ControllerKind, Gains};
+
+    /// Every signal lands in its own column: the trace equals a hand-run loop, bit for bit.
+    #[test]
+    fn each_signal_is_in_its_column() {
+        let trajectory = Trajectory::Group2;
+        let cfg = SimConfig {
+            plant: PlantParams::nominal(),
+            disturbance: trajectory.default_disturbance(),
+            trajectory,
+            duration_s: 0.5,
+            seed: 7,
+            bounds: Bounds::PAPER,
+        };
+        let gains = Gains::default_for(ControllerKind::DlfnnNtsmc);
+        let trace = run(&cfg, &mut gains.build(cfg.loop_setup()));
+        assert_eq!(trace.len(), 500);
+        let mut plant = Plant::new(cfg.plant, cfg.seed);
+        let mut c = gains.build(cfg.loop_setup());
+        let same = |a: f64, b: f64| a.to_bits() == b.to_bits();
+        for k in 0..trace.len() {
+            let t = k as f64 * cfg.plant.dt_s;
+            let (y, r) = (plant.measure(), cfg.trajectory.reference(t));
+            let u = c.step(&y, &r);
+            let truth = plant.theta_deg();
+            for (j, s) in trace.joints().iter().enumerate() {
+                let want = [
+                    r.theta_deg[j],
+                    y.theta_deg[j],
+                    y.omega_deg_s[j],
+                    y.theta_deg[j] - r.theta_deg[j],
+                    truth[j] - r.theta_deg[j],
+                    y.omega_deg_s[j] - r.omega_deg_s[j],
+                    u.dp_bar[j],
+                    u.d_hat_deg_s2[j],
+                ];
+                let got = [
+                    s.theta_d_deg[k],
+                    s.theta_deg[k],
+                    s.omega_deg_s[k],
+                    s.e1_deg[k],
+                    s.e1_true_deg[k],
+                    s.e2_deg_s[k],
+                    s.u_bar[k],
+                    s.d_hat_deg_s2[k],
+                ];
+                for (i, (g, w)) in got.into_iter().zip(want).enumerate() {
+                    assert!(same(g, w), "joint {j} signal {i} at k = {k}: {g} vs {w}");
+                }
+            }
+            plant.step(&u.dp_bar, &cfg.disturbance.d_l_bar(t));
+        }
+    }
+
+    #[test]
+    fn an_empty_run_has_empty_signals() {
+        let trajectory = Trajectory::Group1;
+        let cfg = SimConfig {
+            plant: PlantParams::nominal(),
+            disturbance: trajectory.default_disturbance(),
+            trajectory,
+            duration_s: 0.0,
+            seed: 1,
+            bounds: Bounds::PAPER,
+        };
+        let trace = run(
+            &cfg,
+            &mut Gains::default_for(ControllerKind::Pid).build(cfg.loop_setup()),
+        );
+        assert!(trace.is_empty());
+        assert!(trace.joints().iter().all(|s| s.u_bar.is_empty()));
     }
 }

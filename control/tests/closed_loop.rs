@@ -50,7 +50,7 @@ fn dlfnn_ntsmc_converges_on_the_ideal_plant() {
         assert!(jm.t_s_s < 10.0 && jm.violations == 0, "{jm:?}");
     }
     // Converges: the error of the last 10 s is well inside the band reached after 10 s.
-    for s in &trace.joints[..2] {
+    for s in &trace.joints()[..2] {
         let tail = &s.e1_deg[50_000..];
         let tail_max = tail.iter().fold(0.0f64, |a, e| a.max(e.abs()));
         assert!(tail_max < 0.2, "tail error {tail_max}");
@@ -86,7 +86,7 @@ fn dlfnn_ntsmc_on_the_nominal_plant_groups_1_to_3() {
             );
             // Inside the bounds except at the edges of the disturbance pulse, where the
             // plant's dead time makes a rate-error excursion unavoidable (docs/reproduction.md).
-            let s = &trace.joints[j];
+            let s = trace.joint(j);
             for k in 0..trace.len() {
                 let t = k as f64 * trace.dt_s;
                 let out = s.e1_deg[k].abs() >= 5.0 || s.e2_deg_s[k].abs() >= 10.0;

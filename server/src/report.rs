@@ -29,7 +29,7 @@ pub fn write_csv(path: &Path, trace: &Trace) -> Result<(), String> {
     for k in 0..trace.len() {
         line.clear();
         write!(line, "{:.3}", k as f64 * trace.dt_s).expect("String");
-        for s in &trace.joints {
+        for s in trace.joints() {
             write!(
                 line,
                 ",{:.4},{:.4},{:.4},{:.4},{:.5},{:.3}",
@@ -105,9 +105,9 @@ fn draw_svg(
         let j = joint.index();
         let name = joint.name();
         // Row 1: tracking.
-        let theta_d = &runs[0].trace.joints[j].theta_d_deg;
+        let theta_d = runs[0].trace.joint(j).theta_d_deg;
         let mut series: Vec<&[f64]> = vec![theta_d];
-        series.extend(runs.iter().map(|r| r.trace.joints[j].theta_deg.as_slice()));
+        series.extend(runs.iter().map(|r| r.trace.joint(j).theta_deg));
         let (lo, hi) = range(&series, 0.05);
         let mut c = ChartBuilder::on(&cells[col])
             .caption(format!("{name}: θd and θ (deg)"), ("sans-serif", 16))
@@ -123,7 +123,7 @@ fn draw_svg(
         for r in runs.iter().rev() {
             let col = colour(r.kind);
             c.draw_series(LineSeries::new(
-                decimated(&r.trace.joints[j].theta_deg, dt),
+                decimated(r.trace.joint(j).theta_deg, dt),
                 col.stroke_width(1),
             ))?
             .label(r.kind.title())
@@ -136,10 +136,7 @@ fn draw_svg(
             .draw()?;
         // Row 2: errors and the bound (when the bounds are on the errors).
         let bound = sim.bounds.theta_max_deg[j];
-        let errs: Vec<&[f64]> = runs
-            .iter()
-            .map(|r| r.trace.joints[j].e1_deg.as_slice())
-            .collect();
+        let errs: Vec<&[f64]> = runs.iter().map(|r| r.trace.joint(j).e1_deg).collect();
         // Zoom on the errors; draw the bounds when they fall inside the view.
         let (elo, ehi) = range(&errs, 0.05);
         let half = elo.abs().max(ehi.abs());
@@ -164,7 +161,7 @@ fn draw_svg(
         c.configure_mesh().x_desc("t (s)").y_desc("deg").draw()?;
         for r in runs.iter().rev() {
             c.draw_series(LineSeries::new(
-                decimated(&r.trace.joints[j].e1_deg, dt),
+                decimated(r.trace.joint(j).e1_deg, dt),
                 colour(r.kind).stroke_width(1),
             ))?;
         }
@@ -177,10 +174,7 @@ fn draw_svg(
             }
         }
         // Row 3: control input.
-        let us: Vec<&[f64]> = runs
-            .iter()
-            .map(|r| r.trace.joints[j].u_bar.as_slice())
-            .collect();
+        let us: Vec<&[f64]> = runs.iter().map(|r| r.trace.joint(j).u_bar).collect();
         let (ulo, uhi) = range(&us, 0.05);
         let mut c = ChartBuilder::on(&cells[4 + col])
             .caption(format!("{name}: u = ΔP (bar)"), ("sans-serif", 16))
@@ -191,7 +185,7 @@ fn draw_svg(
         c.configure_mesh().x_desc("t (s)").y_desc("bar").draw()?;
         for r in runs.iter().rev() {
             c.draw_series(LineSeries::new(
-                decimated(&r.trace.joints[j].u_bar, dt),
+                decimated(r.trace.joint(j).u_bar, dt),
                 colour(r.kind).stroke_width(1),
             ))?;
         }
