@@ -163,7 +163,7 @@ impl Trace {
 }
 
 /// `data` cut into the trace's columns of `n` samples, per joint in [`JointSignals`] order.
-fn columns_mut(data: &mut [f64], n: usize) -> PerJoint<[&mut [f64]; SIGNALS]> {
+fn columns_mut<T>(data: &mut [T], n: usize) -> PerJoint<[&mut [T]; SIGNALS]> {
     let mut rest = data;
     std::array::from_fn(|_| {
         std::array::from_fn(|_| {
@@ -178,11 +178,14 @@ fn columns_mut(data: &mut [f64], n: usize) -> PerJoint<[&mut [f64]; SIGNALS]> {
 pub fn run(cfg: &SimConfig, controller: &mut impl Controller) -> Trace {
     let n = cfg.steps();
     let mut plant = Plant::new(cfg.plant, cfg.seed);
-    let mut data = vec![0.0; JOINTS * SIGNALS * n];
+    let len = JOINTS * SIGNALS * n;
+    // Written in place, never zeroed first: zeroing 11.5 MB costs about 2 % of a 60 s run
+    // when the allocator hands back the previous run's block.
+    let mut data: Vec<f64> = Vec::with_capacity(len);
     let mut constraint_hits = 0;
     let dt = cfg.plant.dt_s;
     {
-        let mut cols = columns_mut(&mut data, n);
+        let mut cols = columns_mut(&mut data.spare_capacity_mut()[..len], n);
         for k in 0..n {
             let t = k as f64 * dt;
             let y = plant.measure();
@@ -194,18 +197,23 @@ pub fn run(cfg: &SimConfig, controller: &mut impl Controller) -> Trace {
             }
             for j in 0..JOINTS {
                 let [theta_d, theta, omega, e1, e1_true, e2, u, d_hat] = &mut cols[j];
-                theta_d[k] = r.theta_deg[j];
-                theta[k] = y.theta_deg[j];
-                omega[k] = y.omega_deg_s[j];
-                e1[k] = y.theta_deg[j] - r.theta_deg[j];
-                e1_true[k] = truth[j] - r.theta_deg[j];
-                e2[k] = y.omega_deg_s[j] - r.omega_deg_s[j];
-                u[k] = c.dp_bar[j];
-                d_hat[k] = c.d_hat_deg_s2[j];
+                theta_d[k].write(r.theta_deg[j]);
+                theta[k].write(y.theta_deg[j]);
+                omega[k].write(y.omega_deg_s[j]);
+                e1[k].write(y.theta_deg[j] - r.theta_deg[j]);
+                e1_true[k].write(truth[j] - r.theta_deg[j]);
+                e2[k].write(y.omega_deg_s[j] - r.omega_deg_s[j]);
+                u[k].write(c.dp_bar[j]);
+                d_hat[k].write(c.d_hat_deg_s2[j]);
             }
             plant.step(&c.dp_bar, &cfg.disturbance.d_l_bar(t));
         }
     }
+    // SAFETY: `columns_mut` tiles `data`'s first `len` slots with the 24 columns of `n`
+    // slots each, and the loop above wrote slot k of every column for every k in 0..n, so all
+    // `len` elements are initialised (a panic before here drops `data` with length 0).
+    // `len` ≤ capacity by `with_capacity(len)`.
+    unsafe { data.set_len(len) };
     Trace {
         dt_s: dt,
         constraint_hits,
