@@ -207,11 +207,11 @@ fn column_times(n: usize, dt_s: f64, columns: usize) -> Vec<f32> {
 }
 
 fn joint_plot(trace: &Trace, j: usize, columns: usize) -> JointPlot {
-    let s = &trace.joints[j];
+    let s = trace.joint(j);
     JointPlot {
-        theta_deg: min_max_columns(&s.theta_deg, columns),
-        e1_deg: min_max_columns(&s.e1_deg, columns),
-        u_bar: min_max_columns(&s.u_bar, columns),
+        theta_deg: min_max_columns(s.theta_deg, columns),
+        e1_deg: min_max_columns(s.e1_deg, columns),
+        u_bar: min_max_columns(s.u_bar, columns),
     }
 }
 
@@ -230,7 +230,7 @@ fn compare(p: Plan) -> Result<CompareReport, String> {
         reference.get_or_insert_with(|| {
             (
                 column_times(tr.len(), tr.dt_s, p.columns),
-                by_joint(|j| min_max_columns(&tr.joints[j].theta_d_deg, p.columns)),
+                by_joint(|j| min_max_columns(tr.joint(j).theta_d_deg, p.columns)),
             )
         });
         runs.push(CompareRun {
@@ -368,7 +368,9 @@ mod tests {
         assert_eq!(r.runs[1].joints.AA, direct.metrics[1]);
         assert_eq!(r.runs[1].plot.AA.e1_deg.len(), 100);
         // The plotted extremes are the trace's.
-        let max = direct.trace.joints[1]
+        let max = direct
+            .trace
+            .joint(1)
             .e1_deg
             .iter()
             .fold(f64::MIN, |m, &v| m.max(v));
