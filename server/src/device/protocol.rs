@@ -99,6 +99,14 @@ pub struct Hello {
     pub p_max_mbar: u16,
 }
 
+/// The longest MEASUREMENT period a v1 host accepts (µs): its control loop runs at 1 kHz
+/// (docs/device-protocol.md §6.2).
+pub const MAX_SAMPLE_PERIOD_US: u16 = 1000;
+
+/// The longest IMU period the host accepts (µs): slower than this and the supervisor's
+/// stale-sensor line (100 periods of 1 ms) would trip between two samples.
+pub const MAX_IMU_PERIOD_US: u16 = 50_000;
+
 /// Capability bits in HELLO_ACK.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
 pub struct Capabilities(pub u32);
@@ -136,6 +144,57 @@ pub struct HelloAck {
     pub imu_period_us: u16,
     /// The pressure ceiling in force (0.001 bar).
     pub p_max_mbar: u16,
+}
+
+impl HelloAck {
+    /// Whether a v1 host can work with this bridge (docs/device-protocol.md §6.2, 3.): the
+    /// version it chose, the periods it announces, and the watchdog time in force against the
+    /// `watchdog_ms` the host asked for. The reason, if not.
+    pub fn check(&self, watchdog_ms: u16) -> Result<(), &'static str> {
+        if self.version != PROTOCOL_VERSION {
+            return Err("no protocol version in common");
+        }
+        if self.sample_period_us == 0 || self.sample_period_us > MAX_SAMPLE_PERIOD_US {
+            return Err("the bridge does not send a measurement every millisecond");
+        }
+        if self.imu_period_us < self.sample_period_us {
+            return Err("the bridge announces an IMU period shorter than its sample period");
+        }
+        if self.imu_period_us > MAX_IMU_PERIOD_US {
+            return Err("the bridge's IMU period is longer than the stale-sensor line");
+        }
+        if self.watchdog_ms != watchdog_ms {
+            // The bridge clamped the request: shorter vents the wrist during a stall the host
+            // rides through, longer leaves it pressurised after the host is gone.
+            return Err("the bridge's watchdog time is not the one the host asked for");
+        }
+        Ok(())
+    }
+}
+
+/// Extends the bridge's 32-bit `t_us` (it wraps every 71.6 min) to 64 bits by adding the
+/// wrapping difference from the previous frame (docs/device-protocol.md §6.2, 5.).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct TimeUnwrapper {
+    last: Option<u32>,
+    t_us: u64,
+}
+
+impl TimeUnwrapper {
+    /// The next frame's `t_us`; returns it extended to 64 bits. The first one is taken as it is.
+    pub fn observe(&mut self, t_us: u32) -> u64 {
+        self.t_us = match self.last {
+            None => u64::from(t_us),
+            Some(last) => self.t_us + u64::from(t_us.wrapping_sub(last)),
+        };
+        self.last = Some(t_us);
+        self.t_us
+    }
+
+    /// Start again (a new link, or the bridge restarted its count).
+    pub fn reset(&mut self) {
+        *self = TimeUnwrapper::default();
+    }
 }
 
 /// Status bits in MEASUREMENT. Bits 8-15 are reserved: a v1 bridge sends them as 0.
@@ -817,6 +876,113 @@ impl SeqTracker {
 mod tests {
     use super::*;
     use proptest::prelude::*;
+
+    #[test]
+    fn t_us_is_unwrapped_across_the_wrap() {
+        let mut u = TimeUnwrapper::default();
+        assert_eq!(u.observe(u32::MAX - 1500), u64::from(u32::MAX - 1500));
+        assert_eq!(u.observe(u32::MAX - 500), u64::from(u32::MAX) - 500);
+        // 1000 µs later, past the wrap: 499 on the wire.
+        assert_eq!(u.observe(499), u64::from(u32::MAX) + 500);
+        assert_eq!(u.observe(1499), u64::from(u32::MAX) + 1500);
+        // A repeated stamp (IMU_ERROR keeps the last good one) does not move time.
+        assert_eq!(u.observe(1499), u64::from(u32::MAX) + 1500);
+        // Twice round.
+        let mut t = 1499u32;
+        for _ in 0..(2 * (1u64 << 32) / 1_000_000_000 + 1) {
+            t = t.wrapping_add(1_000_000_000);
+            u.observe(t);
+        }
+        assert!(u.observe(t) > 2 * u64::from(u32::MAX));
+        u.reset();
+        assert_eq!(u.observe(7), 7);
+    }
+
+    fn good_ack() -> HelloAck {
+        HelloAck {
+            version: PROTOCOL_VERSION,
+            device_id: 1,
+            firmware_version: 0x0100,
+            capabilities: Capabilities(Capabilities::DIAG),
+            watchdog_ms: 150,
+            sample_period_us: 1000,
+            imu_period_us: 2000,
+            p_max_mbar: 6000,
+        }
+    }
+
+    #[test]
+    fn hello_ack_is_checked_against_what_the_host_needs() {
+        assert_eq!(good_ack().check(150), Ok(()));
+        // A faster bridge is fine; a slower one or none is not.
+        let faster = HelloAck {
+            sample_period_us: 500,
+            imu_period_us: 500,
+            ..good_ack()
+        };
+        assert_eq!(faster.check(150), Ok(()));
+        for (ack, why) in [
+            (
+                HelloAck {
+                    version: 0,
+                    ..good_ack()
+                },
+                "no protocol version",
+            ),
+            (
+                HelloAck {
+                    version: 2,
+                    ..good_ack()
+                },
+                "no protocol version",
+            ),
+            (
+                HelloAck {
+                    sample_period_us: 1001,
+                    ..good_ack()
+                },
+                "every millisecond",
+            ),
+            (
+                HelloAck {
+                    sample_period_us: 0,
+                    ..good_ack()
+                },
+                "every millisecond",
+            ),
+            (
+                HelloAck {
+                    imu_period_us: 999,
+                    ..good_ack()
+                },
+                "shorter than its sample",
+            ),
+            (
+                HelloAck {
+                    imu_period_us: 50_001,
+                    ..good_ack()
+                },
+                "stale-sensor line",
+            ),
+            (
+                HelloAck {
+                    watchdog_ms: 100,
+                    ..good_ack()
+                },
+                "watchdog",
+            ),
+            (
+                HelloAck {
+                    watchdog_ms: 1000,
+                    ..good_ack()
+                },
+                "watchdog",
+            ),
+        ] {
+            let e = ack.check(150).unwrap_err();
+            assert!(e.contains(why), "{ack:?}: {e}");
+        }
+    }
 
     // ---- Helpers (tests may allocate) ----
 
