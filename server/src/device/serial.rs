@@ -1,21 +1,35 @@
 //! The real robot: a microcontroller bridge on a serial port, speaking the protocol of
 //! `docs/device-protocol.md` ([`super::protocol`]). Called from the control thread once per
-//! period, so nothing here blocks for long or allocates on the hot path: reads take what the
-//! port has (timeout 0), writes are one short frame into the kernel's buffer.
+//! period, so nothing here blocks or allocates on the hot path.
+//!
+//! **Reading happens on a thread of its own.** Linux's tty layer hands received bytes to the
+//! line discipline from a kernel worker (`flush_to_ldisc`, an ordinary SCHED_OTHER kworker),
+//! and both `poll` and `read` on a tty whose line discipline is empty *wait for that worker*
+//! (`n_tty_poll` and `n_tty_read` call `tty_buffer_flush_work`), even with a zero timeout or
+//! O_NONBLOCK. On a loaded machine the SCHED_FIFO control thread then waited for a worker that
+//! could not get a CPU: 2–11 ms per call at times, 29.7 ms and once 2.75 s in a period, and
+//! while it waited the pty filled and the emulator's frames were lost (docs/device-protocol.md,
+//! "Carpal's implementation"). So a reader thread blocks in `poll`/`read` instead and passes
+//! the bytes through a wait-free ring (rtrb); the control thread only decodes what is in the
+//! ring. It writes with a plain non-blocking `write(2)`, which does not wait for the worker.
 //!
 //! If the port fails or disappears, calls fail with [`DeviceError::Disconnected`] (the
 //! supervisor vents the robot and faults a running session) and the device tries to reopen the
 //! port at most every [`SerialConfig::reconnect_ms`], handshaking again when it comes back.
-//! Reopening allocates (the serialport crate): it happens only while the link is down.
+//! Reopening allocates (the serialport crate, the reader thread and its ring): it happens only
+//! while the link is down.
 
 use super::protocol::{
     self, CommandDp, Decoder, Frame, Hello, MAX_WIRE_LEN, Message, PROTOCOL_VERSION, Sender,
-    SeqTracker, StatusFlags,
+    SeqTracker, StatusFlags, TimeUnwrapper,
 };
 use super::{Device, DeviceError, DeviceMeasurement, LinkCounters, Status};
 use crate::rt::clock::now_ns;
 use carpal_control::PerJoint;
-use std::io::{Read, Write};
+use std::os::fd::AsRawFd;
+use std::os::fd::{FromRawFd, IntoRawFd, OwnedFd, RawFd};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Duration;
 
 /// How to reach the bridge.
@@ -54,13 +68,176 @@ impl SerialConfig {
     }
 }
 
+/// Bytes the reader thread can hold for the control thread: 64 KiB, 1.5 s of MEASUREMENTs.
+const RX_RING: usize = 1 << 16;
+
+/// SCHED_FIFO priority of the reader thread (when permitted): above every ordinary thread, so
+/// that bytes reach the ring as soon as the kernel has them, and below the control thread (80).
+const READER_PRIORITY: u8 = 70;
+
+/// What the reader thread tells the control side, and back.
+#[derive(Debug, Default)]
+struct ReaderFlags {
+    /// Set by the control side when it lets go of the port: the reader ends.
+    stop: AtomicBool,
+    /// Set by the reader: the port failed (read error, hang-up). Bytes before it are in the ring.
+    failed: AtomicBool,
+}
+
+/// An open port: the descriptor (non-blocking), and the reader thread's ring.
+struct Port {
+    fd: Arc<OwnedFd>,
+    rx: rtrb::Consumer<u8>,
+    flags: Arc<ReaderFlags>,
+}
+
+impl Port {
+    /// Open and configure the port with the serialport crate (8N1, no flow control, exclusive),
+    /// make it non-blocking and start its reader thread.
+    fn open(cfg: &SerialConfig) -> Result<Port, String> {
+        let tty = serialport::new(&cfg.path, cfg.baud)
+            .timeout(Duration::ZERO)
+            .open_native()
+            .map_err(|e| format!("cannot open: {e}"))?;
+        // SAFETY: into_raw_fd hands over the open descriptor, which from here on has one owner.
+        let fd = Arc::new(unsafe { OwnedFd::from_raw_fd(tty.into_raw_fd()) });
+        let raw = fd.as_raw_fd();
+        // SAFETY: fcntl on a descriptor we own.
+        let ok = unsafe {
+            let fl = libc::fcntl(raw, libc::F_GETFL);
+            fl >= 0 && libc::fcntl(raw, libc::F_SETFL, fl | libc::O_NONBLOCK) == 0
+        };
+        if !ok {
+            return Err(format!(
+                "cannot make the port non-blocking: {}",
+                std::io::Error::last_os_error()
+            ));
+        }
+        let (tx, rx) = rtrb::RingBuffer::new(RX_RING);
+        let flags = Arc::new(ReaderFlags::default());
+        let (rfd, rflags) = (fd.clone(), flags.clone());
+        std::thread::Builder::new()
+            .name("carpal-serial-rx".into())
+            .spawn(move || reader(rfd, tx, rflags))
+            .map_err(|e| format!("cannot start the reader thread: {e}"))?;
+        Ok(Port { fd, rx, flags })
+    }
+
+    /// Write one encoded frame without waiting. Ok(false): the kernel's buffer toward the bridge
+    /// had no room for all of it (the bridge has not read for a long while).
+    fn write(&self, bytes: &[u8]) -> std::io::Result<bool> {
+        loop {
+            // SAFETY: writing from our own buffer to our own descriptor.
+            let n = unsafe { libc::write(self.fd.as_raw_fd(), bytes.as_ptr().cast(), bytes.len()) };
+            if n >= 0 {
+                return Ok(n as usize == bytes.len());
+            }
+            let e = std::io::Error::last_os_error();
+            match e.kind() {
+                std::io::ErrorKind::Interrupted => continue,
+                std::io::ErrorKind::WouldBlock => return Ok(false),
+                _ => return Err(e),
+            }
+        }
+    }
+}
+
+impl Drop for Port {
+    fn drop(&mut self) {
+        // The reader closes the descriptor once it holds the last reference, so that a close
+        // (which can wait for a real UART's output to drain) never runs on the control thread.
+        self.flags.stop.store(true, Ordering::Release);
+    }
+}
+
+/// The reader thread: wait for bytes (here the kernel may make us wait for its worker), move
+/// them into the ring, and stop when told. While the ring is full it leaves the bytes in the
+/// kernel's buffer.
+fn reader(fd: Arc<OwnedFd>, mut tx: rtrb::Producer<u8>, flags: Arc<ReaderFlags>) {
+    use thread_priority::{
+        RealtimeThreadSchedulePolicy, ThreadPriority, ThreadSchedulePolicy,
+        set_thread_priority_and_policy, thread_native_id,
+    };
+    if let Ok(p) = READER_PRIORITY.try_into() {
+        let _ = set_thread_priority_and_policy(
+            thread_native_id(),
+            ThreadPriority::Crossplatform(p),
+            ThreadSchedulePolicy::Realtime(RealtimeThreadSchedulePolicy::Fifo),
+        );
+    }
+    // Off the control thread's CPU (the last, `rt::control`): there it would wait for the
+    // control thread's spin before each deadline, just when the bytes are wanted.
+    let cpus = std::thread::available_parallelism().map_or(1, |n| n.get());
+    if cpus > 1 {
+        // SAFETY: a zeroed cpu_set_t is a valid empty set; CPU_SET writes inside it; the call
+        // affects only this thread.
+        unsafe {
+            let mut set: libc::cpu_set_t = std::mem::zeroed();
+            for c in 0..cpus - 1 {
+                libc::CPU_SET(c, &mut set);
+            }
+            libc::sched_setaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &set);
+        }
+    }
+    let raw: RawFd = fd.as_raw_fd();
+    let mut buf = [0u8; 4096];
+    loop {
+        if flags.stop.load(Ordering::Acquire) {
+            if Arc::strong_count(&fd) == 1 {
+                return; // the last reference: the descriptor closes here
+            }
+            std::thread::sleep(Duration::from_millis(1));
+            continue;
+        }
+        let room = tx.slots().min(buf.len());
+        if flags.failed.load(Ordering::Relaxed) || room == 0 {
+            std::thread::sleep(Duration::from_millis(1));
+            continue;
+        }
+        let mut p = libc::pollfd {
+            fd: raw,
+            events: libc::POLLIN,
+            revents: 0,
+        };
+        // SAFETY: one valid pollfd; 10 ms so that a stop is noticed.
+        let r = unsafe { libc::poll(&mut p, 1, 10) };
+        if r == 0 {
+            continue;
+        }
+        if r < 0 {
+            if std::io::Error::last_os_error().kind() != std::io::ErrorKind::Interrupted {
+                flags.failed.store(true, Ordering::Release);
+            }
+            continue;
+        }
+        // SAFETY: reading into our own buffer, at most its length.
+        let n = unsafe { libc::read(raw, buf.as_mut_ptr().cast(), room) };
+        if n > 0 {
+            let n = n as usize;
+            if let Ok(chunk) = tx.write_chunk_uninit(n) {
+                chunk.fill_from_iter(buf[..n].iter().copied());
+            }
+        } else if n == 0
+            || !matches!(
+                std::io::Error::last_os_error().kind(),
+                std::io::ErrorKind::WouldBlock | std::io::ErrorKind::Interrupted
+            )
+        {
+            // End of file or an error (EIO once the other end of a pty is gone).
+            flags.failed.store(true, Ordering::Release);
+        }
+    }
+}
+
 /// The bridge on a serial port.
 pub struct SerialDevice {
     cfg: SerialConfig,
-    port: Option<Box<dyn serialport::SerialPort>>,
+    port: Option<Port>,
     decoder: Decoder,
     seq: u16,
     bridge_seq: SeqTracker,
+    /// The bridge's `t_us`, extended to 64 bits.
+    clock: TimeUnwrapper,
     /// The last measurement, with the IMU sequence extended to 64 bits.
     last: DeviceMeasurement,
     last_imu_seq: Option<u16>,
@@ -72,10 +249,32 @@ pub struct SerialDevice {
     diags: u64,
     /// In the safe state: VENT goes out every period until a MEASUREMENT shows VENTED.
     venting: bool,
+    /// A frame went out only in part: the next one starts with a delimiter (§4.3).
+    resync: bool,
     /// The bridge's serial number from its first HELLO_ACK: a different one after a
     /// reconnection is a different robot.
     device_id: Option<u32>,
     rx: [u8; 512],
+}
+
+/// Why a connection attempt failed.
+enum ConnectError {
+    /// The port would not open.
+    Open(String),
+    /// No HELLO_ACK.
+    NoAnswer,
+    /// The bridge answered and was refused, or the link failed during the handshake.
+    Device(DeviceError),
+}
+
+impl std::fmt::Display for ConnectError {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            ConnectError::Open(e) => write!(f, "{e}"),
+            ConnectError::NoAnswer => write!(f, "no HELLO_ACK to three HELLOs 100 ms apart"),
+            ConnectError::Device(e) => write!(f, "handshake: {e}"),
+        }
+    }
 }
 
 impl SerialDevice {
@@ -87,6 +286,7 @@ impl SerialDevice {
             decoder: Decoder::new(Sender::Bridge),
             seq: 0,
             bridge_seq: SeqTracker::default(),
+            clock: TimeUnwrapper::default(),
             last: DeviceMeasurement::default(),
             last_imu_seq: None,
             last_rx_ns: 0,
@@ -94,6 +294,7 @@ impl SerialDevice {
             counters: LinkCounters::default(),
             diags: 0,
             venting: false,
+            resync: false,
             device_id: None,
             rx: [0; 512],
         };
@@ -102,15 +303,12 @@ impl SerialDevice {
         Ok(d)
     }
 
-    fn connect(&mut self) -> Result<(), String> {
-        let port = serialport::new(&self.cfg.path, self.cfg.baud)
-            .timeout(Duration::ZERO)
-            .open()
-            .map_err(|e| format!("cannot open: {e}"))?;
-        self.port = Some(port);
+    fn connect(&mut self) -> Result<(), ConnectError> {
+        self.port = Some(Port::open(&self.cfg).map_err(ConnectError::Open)?);
         self.decoder.reset();
         self.counters.lost += self.bridge_seq.lost;
         self.bridge_seq = SeqTracker::default();
+        self.clock.reset();
         let mut p0 = [0u16; 3];
         for (j, p) in p0.iter_mut().enumerate() {
             *p = protocol::bar_to_mbar_u16(self.cfg.p0_bar[j]).unwrap_or(0);
@@ -122,109 +320,146 @@ impl SerialDevice {
             p0_mbar: p0,
             p_max_mbar: protocol::bar_to_mbar_u16(self.cfg.p_max_bar).unwrap_or(0),
         });
-        // docs/device-protocol.md §6.2: HELLO, up to 100 ms for HELLO_ACK, three tries.
+        // docs/device-protocol.md §6.2: one 0x00 (closes whatever the bridge had half
+        // received), HELLO, up to 100 ms for HELLO_ACK, three tries.
+        self.resync = true;
         for _ in 0..3 {
-            self.send(hello)
-                .map_err(|e| format!("cannot send HELLO: {e}"))?;
+            self.send(hello).map_err(ConnectError::Device)?;
             let t0 = now_ns();
             while now_ns() - t0 < 100_000_000 {
                 match self.poll() {
-                    Err(e) => return Err(format!("no answer to HELLO: {e}")),
+                    Err(e) => {
+                        self.port = None;
+                        return Err(ConnectError::Device(e));
+                    }
                     Ok(true) => return Ok(()),
                     Ok(false) => std::thread::sleep(Duration::from_millis(1)),
                 }
             }
         }
         self.port = None;
-        Err("no HELLO_ACK to three HELLOs 100 ms apart".to_owned())
+        Err(ConnectError::NoAnswer)
     }
 
-    /// Send one frame.
+    /// Send one frame, without waiting: a full buffer toward the bridge is a timeout.
     fn send(&mut self, message: Message) -> Result<(), DeviceError> {
-        let Some(port) = self.port.as_mut() else {
+        let Some(port) = self.port.as_ref() else {
             return Err(DeviceError::Disconnected);
         };
         self.seq = self.seq.wrapping_add(1);
-        let mut out = [0u8; MAX_WIRE_LEN];
+        let mut out = [0u8; MAX_WIRE_LEN + 1];
+        let start = usize::from(!self.resync);
         let n = protocol::encode(
             &Frame {
                 seq: self.seq,
                 message,
             },
-            &mut out,
+            &mut out[1..],
         )
         .map_err(|_| DeviceError::Protocol("frame does not fit"))?;
-        if port.write_all(&out[..n]).is_err() {
-            self.port = None;
-            return Err(DeviceError::Disconnected);
+        match port.write(&out[start..=n]) {
+            Ok(true) => {
+                self.resync = false;
+                Ok(())
+            }
+            Ok(false) => {
+                // The bridge has not read ~1 s of commands; whatever part went out, the next
+                // frame closes it off.
+                self.resync = true;
+                Err(DeviceError::Timeout)
+            }
+            Err(_) => {
+                self.port = None;
+                Err(DeviceError::Disconnected)
+            }
         }
-        Ok(())
     }
 
-    /// Take what the port has and decode it; true if a HELLO_ACK arrived.
+    /// Decode what the reader thread has received; true if a HELLO_ACK arrived. Never waits.
     fn poll(&mut self) -> Result<bool, DeviceError> {
         let mut acked = false;
-        loop {
+        let failed = loop {
             let Some(port) = self.port.as_mut() else {
                 return Err(DeviceError::Disconnected);
             };
-            let n = match port.read(&mut self.rx) {
-                Ok(0) => break,
-                Ok(n) => n,
-                Err(e) if e.kind() == std::io::ErrorKind::TimedOut => break,
-                Err(e) if e.kind() == std::io::ErrorKind::WouldBlock => break,
-                Err(e) if e.kind() == std::io::ErrorKind::Interrupted => continue,
-                Err(_) => {
-                    self.port = None;
-                    return Err(DeviceError::Disconnected);
-                }
+            // Read the flag first: every byte received before a failure is in the ring by then.
+            let failed = port.flags.failed.load(Ordering::Acquire);
+            let n = port.rx.slots().min(self.rx.len());
+            if n == 0 {
+                break failed;
+            }
+            let Ok(chunk) = port.rx.read_chunk(n) else {
+                break failed;
             };
+            let (a, b) = chunk.as_slices();
+            self.rx[..a.len()].copy_from_slice(a);
+            self.rx[a.len()..n].copy_from_slice(b);
+            chunk.commit_all();
             for i in 0..n {
                 let Some(frame) = self.decoder.push(self.rx[i]) else {
                     continue;
                 };
-                self.bridge_seq.observe(frame.seq);
-                self.last_rx_ns = now_ns();
-                match frame.message {
-                    Message::Measurement(m) => {
-                        self.counters.measurements += 1;
-                        let new = self.last_imu_seq != Some(m.imu_seq);
-                        if new {
-                            let step = self
-                                .last_imu_seq
-                                .map_or(1, |s| u64::from(m.imu_seq.wrapping_sub(s)));
-                            self.last.seq += step;
-                            self.last_imu_seq = Some(m.imu_seq);
-                        }
-                        self.last.t_s = f64::from(m.t_us) * 1e-6;
-                        self.last.theta_deg = m.theta_deg();
-                        self.last.omega_deg_s = m.omega_deg_s();
-                        self.last.pa_bar = m.pa_bar();
-                        self.last.pb_bar = m.pb_bar();
-                        self.last.status = Status {
-                            vented: m.status.contains(StatusFlags::VENTED),
-                            fault: m.status.contains(StatusFlags::FAULT)
-                                || m.status.contains(StatusFlags::WATCHDOG_TRIPPED),
-                        };
-                    }
-                    Message::HelloAck(a) => {
-                        if a.version != PROTOCOL_VERSION {
-                            return Err(DeviceError::Protocol("no protocol version in common"));
-                        }
-                        if *self.device_id.get_or_insert(a.device_id) != a.device_id {
-                            self.port = None;
-                            return Err(DeviceError::Protocol(
-                                "a different bridge answered after the reconnection",
-                            ));
-                        }
-                        acked = true;
-                    }
-                    Message::Diag(_) => self.diags += 1,
-                    _ => {}
-                }
+                acked |= self.on_frame(frame)?;
             }
+        };
+        if failed {
+            self.port = None;
+            return Err(DeviceError::Disconnected);
         }
         Ok(acked)
+    }
+
+    /// One good frame from the bridge; true if it was an accepted HELLO_ACK.
+    fn on_frame(&mut self, frame: Frame) -> Result<bool, DeviceError> {
+        let restarts = self.bridge_seq.restarts;
+        self.bridge_seq.observe(frame.seq);
+        if self.bridge_seq.restarts != restarts {
+            // The bridge restarted its count (it reset): its clock started again too.
+            self.clock.reset();
+        }
+        self.last_rx_ns = now_ns();
+        match frame.message {
+            Message::Measurement(m) => {
+                self.counters.measurements += 1;
+                let new = self.last_imu_seq != Some(m.imu_seq);
+                if new {
+                    let step = self
+                        .last_imu_seq
+                        .map_or(1, |s| u64::from(m.imu_seq.wrapping_sub(s)));
+                    self.last.seq += step;
+                    self.last_imu_seq = Some(m.imu_seq);
+                }
+                self.last.t_s = self.clock.observe(m.t_us) as f64 * 1e-6;
+                self.last.theta_deg = m.theta_deg();
+                self.last.omega_deg_s = m.omega_deg_s();
+                self.last.pa_bar = m.pa_bar();
+                self.last.pb_bar = m.pb_bar();
+                self.last.status = Status {
+                    vented: m.status.contains(StatusFlags::VENTED),
+                    fault: m.status.contains(StatusFlags::FAULT)
+                        || m.status.contains(StatusFlags::WATCHDOG_TRIPPED),
+                };
+                Ok(false)
+            }
+            Message::HelloAck(a) => {
+                if let Err(why) = a.check(self.cfg.watchdog_ms) {
+                    self.port = None;
+                    return Err(DeviceError::Protocol(why));
+                }
+                if *self.device_id.get_or_insert(a.device_id) != a.device_id {
+                    self.port = None;
+                    return Err(DeviceError::Protocol(
+                        "a different bridge answered after the reconnection",
+                    ));
+                }
+                Ok(true)
+            }
+            Message::Diag(_) => {
+                self.diags += 1;
+                Ok(false)
+            }
+            _ => Ok(false),
+        }
     }
 
     /// One GET_DIAG → DIAG round trip over the link (for `carpal bench serial`).
@@ -242,7 +477,8 @@ impl SerialDevice {
         Ok(Duration::from_nanos(now_ns() - t0))
     }
 
-    /// While the link is down: try to reopen it now and then.
+    /// While the link is down: try to reopen it now and then. A bridge that answers and is
+    /// refused (protocol error, a different robot) fails with that reason.
     fn reconnect(&mut self) -> Result<(), DeviceError> {
         let now = now_ns();
         if now < self.next_reconnect_ns {
@@ -254,9 +490,12 @@ impl SerialDevice {
                 self.counters.reconnects += 1;
                 Ok(())
             }
-            Err(_) => {
+            Err(e) => {
                 self.port = None;
-                Err(DeviceError::Disconnected)
+                match e {
+                    ConnectError::Device(e @ DeviceError::Protocol(_)) => Err(e),
+                    _ => Err(DeviceError::Disconnected),
+                }
             }
         }
     }
@@ -327,12 +566,27 @@ pub struct SerialBench {
     pub fresh_imu_share: f64,
     /// Wake-up latency of the 1 kHz loop, p99 (µs).
     pub wake_p99_us: f64,
+    /// Time in the device's `read` per period (what the control thread spends on the port):
+    /// p99 and maximum (µs).
+    pub read_p99_us: f64,
+    /// See `read_p99_us`.
+    pub read_max_us: f64,
+    /// Time in the device's `write` per period: p99 and maximum (µs).
+    pub write_p99_us: f64,
+    /// See `write_p99_us`.
+    pub write_max_us: f64,
+    /// Periods whose read and write together took over 1 ms, and how many of them the thread
+    /// slept in (a voluntary context switch: it waited for something). The others were
+    /// preempted or the VM was not running: the machine, not the I/O.
+    pub slow_io_periods: u64,
+    /// See `slow_io_periods`.
+    pub slow_io_periods_that_slept: u64,
     /// Frames lost and chunks rejected during the run.
     pub counters: (u64, u64),
 }
 
-/// Time `n` round trips, then run the 1 kHz loop for `seconds` reading the device and writing a
-/// zero command, as the control thread does when idle.
+/// Time `n` round trips, then run the 1 kHz loop for `seconds` reading the device and sending
+/// one frame per period as a session does (VENT, so that a real bridge stays vented).
 pub fn bench(cfg: SerialConfig, n: usize, seconds: u64) -> Result<SerialBench, String> {
     use crate::rt::clock::{make_realtime, wait_until};
     use crate::rt::histogram::Histogram;
@@ -346,7 +600,15 @@ pub fn bench(cfg: SerialConfig, n: usize, seconds: u64) -> Result<SerialBench, S
     }
     make_realtime(None);
     let mut wake = Histogram::new();
+    let (mut read_h, mut write_h) = (Histogram::new(), Histogram::new());
     let periods = seconds * 1000;
+    let (mut slow, mut slept) = (0u64, 0u64);
+    let nvcsw = || {
+        // SAFETY: getrusage fills the struct we pass.
+        let mut u: libc::rusage = unsafe { std::mem::zeroed() };
+        unsafe { libc::getrusage(libc::RUSAGE_THREAD, &mut u) };
+        u.ru_nvcsw
+    };
     let (mut fresh_frames, mut fresh_imu) = (0u64, 0u64);
     let (mut frames, mut imu) = (d.counters.measurements, d.last.seq);
     let mut deadline = now_ns() + 1_000_000;
@@ -354,8 +616,21 @@ pub fn bench(cfg: SerialConfig, n: usize, seconds: u64) -> Result<SerialBench, S
         let late = wait_until(deadline, crate::rt::control::SPIN_NS) - deadline;
         deadline += 1_000_000;
         wake.record(late);
+        let switches = nvcsw();
+        let t0 = now_ns();
         let m = d.read().map_err(|e| format!("read: {e}"))?;
-        let _ = d.write(&[0.0; 3]);
+        let t1 = now_ns();
+        // One frame out per period, as in a session, without arming the bridge: VENT.
+        let _ = d.send(Message::Vent);
+        let t2 = now_ns();
+        read_h.record(t1 - t0);
+        write_h.record(t2 - t1);
+        if t2 - t0 > 1_000_000 {
+            slow += 1;
+            if nvcsw() != switches {
+                slept += 1;
+            }
+        }
         if d.counters.measurements != frames {
             fresh_frames += 1;
             frames = d.counters.measurements;
@@ -375,6 +650,12 @@ pub fn bench(cfg: SerialConfig, n: usize, seconds: u64) -> Result<SerialBench, S
         fresh_frame_share: fresh_frames as f64 / periods as f64,
         fresh_imu_share: fresh_imu as f64 / periods as f64,
         wake_p99_us: wake.quantile_us(0.99),
+        read_p99_us: read_h.quantile_us(0.99),
+        read_max_us: read_h.max_us(),
+        write_p99_us: write_h.quantile_us(0.99),
+        write_max_us: write_h.max_us(),
+        slow_io_periods: slow,
+        slow_io_periods_that_slept: slept,
         counters: (c.lost, c.rejected),
     })
 }
