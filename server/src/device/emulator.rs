@@ -8,7 +8,9 @@
 //! `corrupt N` (flip a byte in each of the next N frames), `drop N` (skip the next N
 //! measurements), `freeze` (repeat the last measurement: stale sensor), `silence` (send
 //! nothing), `resume` (undo freeze and silence), `disappear` (close the pty: the port is gone),
-//! `reappear` (a new pty behind the same `--port` link), `quit`.
+//! `reappear` (a new pty behind the same `--port` link), `quit`; and `stats`, which answers
+//! `ok: stats {JSON}` with what the emulator did (measurements written, frames the pty would
+//! not take, how late its loop ran), to tell frames never sent from frames lost on the way.
 
 use super::Device;
 use super::protocol::{
@@ -23,6 +25,9 @@ use std::io::{BufRead, Write};
 use std::os::fd::{AsRawFd, FromRawFd, OwnedFd};
 use std::path::{Path, PathBuf};
 use std::sync::mpsc;
+
+/// SCHED_FIFO priority of the emulator's 1 kHz loop (when permitted).
+const EMULATOR_PRIORITY: u8 = 60;
 
 /// A pseudo-terminal: the master end (ours) and the slave's path (the server's port).
 struct Pty {
@@ -86,6 +91,41 @@ fn link(pty: &Pty, port: Option<&Path>) -> Result<PathBuf, String> {
     Ok(port.to_owned())
 }
 
+/// What the emulator itself did, for `stats` (to tell frames it never sent from frames lost
+/// on the host's side).
+#[derive(Default)]
+struct Stats {
+    /// MEASUREMENT frames written whole.
+    measurements: u64,
+    /// Frames the pty would not take at all (full: EAGAIN).
+    write_failed: u64,
+    /// Frames the pty took only in part (the rest is lost; the host sees a bad chunk).
+    write_partial: u64,
+    /// MEASUREMENTs skipped on request (`drop`).
+    dropped: u64,
+    /// Periods whose loop woke more than 1 ms after its deadline.
+    late_over_1ms: u64,
+    /// The latest wake-up after a deadline (µs).
+    late_max_us: u64,
+    /// The longest time spent reading what the host sent, in one period (µs).
+    read_max_us: u64,
+}
+
+impl Stats {
+    fn json(&self) -> String {
+        format!(
+            "{{\"measurements\":{},\"write_failed\":{},\"write_partial\":{},\"dropped\":{},\"late_over_1ms\":{},\"late_max_us\":{},\"read_max_us\":{}}}",
+            self.measurements,
+            self.write_failed,
+            self.write_partial,
+            self.dropped,
+            self.late_over_1ms,
+            self.late_max_us,
+            self.read_max_us
+        )
+    }
+}
+
 /// Faults injected on request.
 #[derive(Default)]
 struct Faults {
@@ -112,6 +152,20 @@ pub fn run(port: Option<&Path>, seed: u64) -> Result<(), String> {
         }
     });
 
+    // The bridge is a microcontroller with a timer of its own: the 1 kHz loop runs SCHED_FIFO
+    // when permitted (below the host's control thread and its reader), so that other work on
+    // the machine does not make it late.
+    if let Ok(p) = EMULATOR_PRIORITY.try_into() {
+        use thread_priority::{
+            RealtimeThreadSchedulePolicy, ThreadPriority, ThreadSchedulePolicy,
+            set_thread_priority_and_policy, thread_native_id,
+        };
+        let _ = set_thread_priority_and_policy(
+            thread_native_id(),
+            ThreadPriority::Crossplatform(p),
+            ThreadSchedulePolicy::Realtime(RealtimeThreadSchedulePolicy::Fifo),
+        );
+    }
     let mut robot = SimDevice::new(PlantParams::nominal(), seed, Disturbance::None);
     let _ = robot.safe_state();
     let mut decoder = Decoder::new(Sender::Host);
@@ -125,9 +179,15 @@ pub fn run(port: Option<&Path>, seed: u64) -> Result<(), String> {
     let t0 = now_ns();
     let mut deadline = t0;
     let mut buf = [0u8; 1024];
+    let mut stats = Stats::default();
     loop {
         deadline += 1_000_000;
         sleep_until(deadline);
+        let late_us = now_ns().saturating_sub(deadline) / 1000;
+        stats.late_max_us = stats.late_max_us.max(late_us);
+        if late_us > 1000 {
+            stats.late_over_1ms += 1;
+        }
         while let Ok(cmd) = rx.try_recv() {
             let mut it = cmd.split_whitespace();
             let n = |it: &mut std::str::SplitWhitespace| {
@@ -157,6 +217,11 @@ pub fn run(port: Option<&Path>, seed: u64) -> Result<(), String> {
                     configured = false;
                 }
                 Some("quit") => return Ok(()),
+                Some("stats") => {
+                    println!("ok: stats {}", stats.json());
+                    let _ = std::io::stdout().flush();
+                    continue;
+                }
                 _ => eprintln!("devsim: unknown command {cmd:?}"),
             }
             println!("ok: {cmd}");
@@ -167,9 +232,19 @@ pub fn run(port: Option<&Path>, seed: u64) -> Result<(), String> {
         // Everything the host sent.
         let mut replies: [Option<Message>; 4] = [None; 4];
         let mut nr = 0;
+        let read_t0 = now_ns();
         loop {
-            // SAFETY: reading into our own buffer from our own non-blocking fd.
-            let r = unsafe { libc::read(fd, buf.as_mut_ptr().cast(), buf.len()) };
+            // Only what the line discipline holds: a read (or poll) that finds it empty waits
+            // for the kernel's tty worker (`tty_buffer_flush_work`), up to tens of ms under
+            // load, even on a non-blocking fd. FIONREAD does not.
+            let mut avail: libc::c_int = 0;
+            // SAFETY: FIONREAD writes one int; reading into our own buffer from our own fd.
+            let r = unsafe {
+                if libc::ioctl(fd, libc::FIONREAD, &mut avail) != 0 || avail <= 0 {
+                    break;
+                }
+                libc::read(fd, buf.as_mut_ptr().cast(), (avail as usize).min(buf.len()))
+            };
             if r <= 0 {
                 break;
             }
@@ -235,6 +310,7 @@ pub fn run(port: Option<&Path>, seed: u64) -> Result<(), String> {
                 }
             }
         }
+        stats.read_max_us = stats.read_max_us.max((now_ns() - read_t0) / 1000);
         let c = decoder.counters();
         diag.rx_bad_crc = (c.bad_crc + c.too_short) as u32;
         diag.rx_cobs_errors = c.cobs_errors as u32;
@@ -280,22 +356,29 @@ pub fn run(port: Option<&Path>, seed: u64) -> Result<(), String> {
             continue;
         }
         for msg in replies.iter().take(nr).flatten() {
-            send(fd, &mut seq, &mut faults, msg);
+            send(fd, &mut seq, &mut faults, &mut stats, msg);
         }
         if configured {
             if faults.drop > 0 {
                 faults.drop -= 1;
+                stats.dropped += 1;
                 seq = seq.wrapping_add(1); // lost on the way: the host sees the gap
-            } else {
-                send(fd, &mut seq, &mut faults, &Message::Measurement(meas));
+            } else if send(
+                fd,
+                &mut seq,
+                &mut faults,
+                &mut stats,
+                &Message::Measurement(meas),
+            ) {
+                stats.measurements += 1;
             }
         }
     }
 }
 
-/// Encode and write one frame (corrupted if a `corrupt` fault is pending). A full pty buffer
-/// drops the frame, as a real UART would.
-fn send(fd: i32, seq: &mut u16, faults: &mut Faults, message: &Message) {
+/// Encode and write one frame (corrupted if a `corrupt` fault is pending); true if it was
+/// written whole. A full pty buffer drops the frame (counted), as a real UART would.
+fn send(fd: i32, seq: &mut u16, faults: &mut Faults, stats: &mut Stats, message: &Message) -> bool {
     *seq = seq.wrapping_add(1);
     let mut out = [0u8; MAX_WIRE_LEN];
     let Ok(n) = protocol::encode(
@@ -305,7 +388,7 @@ fn send(fd: i32, seq: &mut u16, faults: &mut Faults, message: &Message) {
         },
         &mut out,
     ) else {
-        return;
+        return false;
     };
     if faults.corrupt > 0 && n > 2 {
         faults.corrupt -= 1;
@@ -313,5 +396,14 @@ fn send(fd: i32, seq: &mut u16, faults: &mut Faults, message: &Message) {
         out[n / 2] = out[n / 2].wrapping_add(0x5A).max(1);
     }
     // SAFETY: writing our own buffer to our own fd.
-    unsafe { libc::write(fd, out.as_ptr().cast(), n) };
+    let w = unsafe { libc::write(fd, out.as_ptr().cast(), n) };
+    if w < 0 {
+        stats.write_failed += 1;
+        false
+    } else if (w as usize) < n {
+        stats.write_partial += 1;
+        false
+    } else {
+        true
+    }
 }
