@@ -1,0 +1,236 @@
+#!/usr/bin/env python3
+"""Measure the serial path the way issue 5 asks, and print the figures as JSON.
+
+    python3 docs/measure-serial.py [--seconds 60] [--bench-seconds 30] [--out FILE]
+
+1. `carpal devsim --pty` and `carpal serve --clock wall --device serial:PTY`; a Group 1 session
+   of N s started through the REST API; then GET /device (the link's counters: measurements
+   received, lost from the sequence numbers, rejected chunks) and the session (metrics, loop
+   timing). The emulator's own counters (`stats` on its stdin: frames written, frames it could
+   not write, how late its 1 kHz loop ran) tell 'never sent' from 'sent but lost on the way'.
+2. The same session on the in-process simulated robot (`--clock virtual`) for the RMSE.
+3. `carpal bench serial --seconds M` against a fresh devsim.
+
+The load average (`/proc/loadavg`) is recorded before and after each part: this is a shared
+2-core VM where others compile. Needs a release build (`cargo build --release`).
+"""
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+import queue
+import urllib.request
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+CARPAL = os.path.join(ROOT, "target", "release", "carpal")
+PASSWORD = "measure-password-1"
+
+
+def load():
+    with open("/proc/loadavg") as f:
+        return " ".join(f.read().split()[:3])
+
+
+def steal_ms():
+    """CPU time the hypervisor gave to others, both vCPUs (ms, from /proc/stat)."""
+    with open("/proc/stat") as f:
+        cpu = f.readline().split()
+    return int(cpu[8]) * 1000 // os.sysconf("SC_CLK_TCK")
+
+
+class Devsim:
+    def __init__(self):
+        self.proc = subprocess.Popen([CARPAL, "devsim", "--pty"], stdin=subprocess.PIPE,
+                                     stdout=subprocess.PIPE, text=True, bufsize=1)
+        self.lines = queue.Queue()
+        first = self.proc.stdout.readline()
+        assert first.startswith("pty: "), first
+        self.path = first.split()[1]
+        threading.Thread(target=self._drain, daemon=True).start()
+
+    def _drain(self):
+        for line in self.proc.stdout:
+            self.lines.put(line.rstrip("\n"))
+
+    def stats(self):
+        """The emulator's counters, or None if it does not know `stats`."""
+        self.proc.stdin.write("stats\n")
+        self.proc.stdin.flush()
+        deadline = time.time() + 5
+        while time.time() < deadline:
+            try:
+                line = self.lines.get(timeout=0.5)
+            except queue.Empty:
+                continue
+            if line.startswith("ok: stats "):
+                return json.loads(line[len("ok: stats "):])
+            if line.startswith("ok: stats"):
+                return None
+        return None
+
+    def stop(self):
+        self.proc.kill()
+        self.proc.wait()
+
+
+class Server:
+    def __init__(self, db, clock, device=None):
+        env = dict(os.environ, CARPAL_ADMIN_PASSWORD=PASSWORD, RUST_LOG="warn")
+        args = [CARPAL, "serve", "--bind", "127.0.0.1:0", "--db", db, "--clock", clock]
+        if device:
+            args += ["--device", device]
+        self.proc = subprocess.Popen(args, stdout=subprocess.PIPE, text=True, env=env)
+        for line in self.proc.stdout:
+            if line.startswith("listening on "):
+                self.base = line.split()[-1] + "/api/v1"
+                break
+        threading.Thread(target=lambda: [None for _ in self.proc.stdout], daemon=True).start()
+        self.token = None
+        self.token = self.call("POST", "/auth/login",
+                               {"username": "admin", "password": PASSWORD})["token"]
+
+    def call(self, method, path, body=None):
+        data = None if body is None else json.dumps(body).encode()
+        req = urllib.request.Request(self.base + path, data=data, method=method)
+        if data is not None:
+            req.add_header("Content-Type", "application/json")
+        if self.token:
+            req.add_header("Authorization", "Bearer " + self.token)
+        with urllib.request.urlopen(req, timeout=30) as r:
+            text = r.read()
+            return json.loads(text) if text else None
+
+    def session(self, seconds):
+        """Run a Group 1 session of `seconds`; returns the finished session."""
+        p = self.call("POST", "/patients", {
+            "code": "P-MEAS", "notes": "measure-serial",
+            "limits": {"theta_max_deg": {"FE": 30, "AA": 20, "PS": 40},
+                       "theta_v_max_deg_s": {"FE": 60, "AA": 60, "PS": 60}}})
+        s = self.call("POST", "/sessions", {
+            "patient_id": p["id"], "trajectory": "group1", "controller": "dlfnn-ntsmc",
+            "duration_s": seconds,
+            "bounds": {"target": "error", "theta_max_deg": {"FE": 5, "AA": 5, "PS": 5},
+                       "theta_v_max_deg_s": {"FE": 10, "AA": 10, "PS": 10}},
+            "scheduled_for": "2026-12-12T10:00:00Z"})
+        self.call("POST", f"/sessions/{s['id']}/start")
+        while True:
+            r = self.call("GET", f"/sessions/{s['id']}")
+            if r["status"] != "running":
+                return r
+            time.sleep(0.5)
+
+    def stop(self):
+        self.proc.terminate()
+        self.proc.wait()
+
+
+def serial_session(seconds):
+    dev = Devsim()
+    tmp = tempfile.mkdtemp()
+    try:
+        srv = Server(os.path.join(tmp, "carpal.db"), "wall", "serial:" + dev.path)
+    except BaseException:
+        dev.stop()
+        raise
+    try:
+        before = srv.call("GET", "/device")["link"]
+        emu_before = dev.stats()
+        load0, steal0 = load(), steal_ms()
+        s = srv.session(seconds)
+        load1, steal1 = load(), steal_ms()
+        time.sleep(1.2)  # the counters are published once a second
+        after = srv.call("GET", "/device")["link"]
+        emu_after = dev.stats()
+    finally:
+        srv.stop()
+        dev.stop()
+    d = {k: after[k] - before[k] for k in after}
+    out = {
+        "seconds": seconds,
+        "load_before": load0,
+        "load_after": load1,
+        "steal_ms": steal1 - steal0,
+        "status": s["status"],
+        "reason": s.get("reason"),
+        "samples": s.get("samples"),
+        "metrics": {j: s["metrics"][j] for j in ("FE", "AA")} if s.get("metrics") else None,
+        "timing": s.get("timing"),
+        "link_during_session": d,
+        "lost_share": d["lost"] / max(1, d["measurements"] + d["lost"]),
+    }
+    if emu_before is not None and emu_after is not None:
+        out["emulator_during_session"] = {
+            k: (emu_after[k] - emu_before[k]) if not k.endswith("_max_us") else emu_after[k]
+            for k in emu_after}
+    return out
+
+
+def sim_session(seconds):
+    tmp = tempfile.mkdtemp()
+    srv = Server(os.path.join(tmp, "carpal.db"), "virtual")
+    try:
+        s = srv.session(seconds)
+    finally:
+        srv.stop()
+    return {j: s["metrics"][j] for j in ("FE", "AA")}
+
+
+def bench_serial(seconds):
+    dev = Devsim()
+    try:
+        load0, steal0 = load(), steal_ms()
+        out = subprocess.run([CARPAL, "bench", "serial", "--port", dev.path,
+                              "--seconds", str(seconds)],
+                             check=True, capture_output=True, text=True).stdout
+        load1, steal1 = load(), steal_ms()
+        emu = dev.stats()
+    finally:
+        dev.stop()
+    r = json.loads(out)
+    r["load_before"], r["load_after"], r["steal_ms"] = load0, load1, steal1 - steal0
+    if emu is not None:
+        r["emulator"] = emu
+    return r
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--seconds", type=int, default=60)
+    ap.add_argument("--bench-seconds", type=int, default=30)
+    ap.add_argument("--skip-bench", action="store_true")
+    ap.add_argument("--skip-sim", action="store_true")
+    ap.add_argument("--hogs", type=int, default=0,
+                    help="busy loops (nice 0) to run beside the serial session, for a loaded run")
+    ap.add_argument("--out")
+    a = ap.parse_args()
+    hogs = [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(a.hogs)]
+    try:
+        session = serial_session(a.seconds)
+    finally:
+        for h in hogs:
+            h.kill()
+            h.wait()
+    session["hogs"] = a.hogs
+    r = {"date": time.strftime("%Y-%m-%d %H:%M"), "serial_session": session}
+    if not a.skip_sim:
+        r["in_process_metrics"] = sim_session(a.seconds)
+        m, s = r["serial_session"]["metrics"], r["in_process_metrics"]
+        if m:
+            r["rmse_serial_minus_in_process_deg"] = {
+                j: m[j]["rmse_deg"] - s[j]["rmse_deg"] for j in ("FE", "AA")}
+    if not a.skip_bench:
+        r["bench_serial"] = bench_serial(a.bench_seconds)
+    text = json.dumps(r, indent=2)
+    print(text)
+    if a.out:
+        with open(a.out, "w") as f:
+            f.write(text + "\n")
+
+
+if __name__ == "__main__":
+    sys.exit(main())
