@@ -24,11 +24,8 @@ import tempfile
 import threading
 import time
 import queue
-import urllib.request
 
-ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-CARPAL = os.path.join(ROOT, "target", "release", "carpal")
-PASSWORD = "measure-password-1"
+from measure_common import CARPAL, Server  # beside this script
 
 
 def load():
@@ -78,32 +75,8 @@ class Devsim:
         self.proc.wait()
 
 
-class Server:
-    def __init__(self, db, clock, device=None):
-        env = dict(os.environ, CARPAL_ADMIN_PASSWORD=PASSWORD, RUST_LOG="warn")
-        args = [CARPAL, "serve", "--bind", "127.0.0.1:0", "--db", db, "--clock", clock]
-        if device:
-            args += ["--device", device]
-        self.proc = subprocess.Popen(args, stdout=subprocess.PIPE, text=True, env=env)
-        for line in self.proc.stdout:
-            if line.startswith("listening on "):
-                self.base = line.split()[-1] + "/api/v1"
-                break
-        threading.Thread(target=lambda: [None for _ in self.proc.stdout], daemon=True).start()
-        self.token = None
-        self.token = self.call("POST", "/auth/login",
-                               {"username": "admin", "password": PASSWORD})["token"]
-
-    def call(self, method, path, body=None):
-        data = None if body is None else json.dumps(body).encode()
-        req = urllib.request.Request(self.base + path, data=data, method=method)
-        if data is not None:
-            req.add_header("Content-Type", "application/json")
-        if self.token:
-            req.add_header("Authorization", "Bearer " + self.token)
-        with urllib.request.urlopen(req, timeout=30) as r:
-            text = r.read()
-            return json.loads(text) if text else None
+class Session(Server):
+    """A server that runs the measured Group 1 session."""
 
     def session(self, seconds):
         """Run a Group 1 session of `seconds`; returns the finished session."""
@@ -124,16 +97,13 @@ class Server:
                 return r
             time.sleep(0.5)
 
-    def stop(self):
-        self.proc.terminate()
-        self.proc.wait()
 
 
 def serial_session(seconds):
     dev = Devsim()
     tmp = tempfile.mkdtemp()
     try:
-        srv = Server(os.path.join(tmp, "carpal.db"), "wall", "serial:" + dev.path)
+        srv = Session(os.path.join(tmp, "carpal.db"), "--clock", "wall", "--device", "serial:" + dev.path)
     except BaseException:
         dev.stop()
         raise
@@ -172,7 +142,7 @@ def serial_session(seconds):
 
 def sim_session(seconds):
     tmp = tempfile.mkdtemp()
-    srv = Server(os.path.join(tmp, "carpal.db"), "virtual")
+    srv = Session(os.path.join(tmp, "carpal.db"), "--clock", "virtual")
     try:
         s = srv.session(seconds)
     finally:

@@ -32,9 +32,7 @@ import http.client
 import urllib.parse
 import urllib.request
 
-ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-CARPAL = os.path.join(ROOT, "target", "release", "carpal")
-PASSWORD = "measure-password-1"
+from measure_common import CARPAL, ROOT, Server  # beside this script
 
 
 def sh(*args, **kw):
@@ -51,42 +49,6 @@ def bench_rt(seconds):
     out = subprocess.run([CARPAL, "bench", "rt", "--seconds", str(seconds), "--json"],
                          check=True, capture_output=True, text=True).stdout
     return json.loads(out)
-
-
-class Server:
-    def __init__(self, db):
-        env = dict(os.environ, CARPAL_ADMIN_PASSWORD=PASSWORD, RUST_LOG="warn")
-        self.proc = subprocess.Popen([CARPAL, "serve", "--bind", "127.0.0.1:0", "--db", db],
-                                     stdout=subprocess.PIPE, text=True, env=env)
-        for line in self.proc.stdout:
-            if line.startswith("listening on "):
-                self.base = line.split()[-1] + "/api/v1"
-                break
-        threading.Thread(target=lambda: [None for _ in self.proc.stdout], daemon=True).start()
-        self.token = self.call("POST", "/auth/login",
-                               {"username": "admin", "password": PASSWORD})["token"]
-
-    def call(self, method, path, body=None):
-        data = None if body is None else json.dumps(body).encode()
-        req = urllib.request.Request(self.base + path, data=data, method=method)
-        if data is not None:
-            req.add_header("Content-Type", "application/json")
-        if getattr(self, "token", None):
-            req.add_header("Authorization", "Bearer " + self.token)
-        with urllib.request.urlopen(req, timeout=30) as r:
-            text = r.read()
-            return json.loads(text) if text else None
-
-    def rss_mib(self):
-        with open(f"/proc/{self.proc.pid}/status") as f:
-            for line in f:
-                if line.startswith("VmRSS:"):
-                    return int(line.split()[1]) / 1024
-        return float("nan")
-
-    def stop(self):
-        self.proc.terminate()
-        self.proc.wait(timeout=30)
 
 
 def session(srv, patient, seconds):
