@@ -94,20 +94,6 @@ pub struct CurrentUser {
     token_hash: String,
 }
 
-impl CurrentUser {
-    /// Refuse unless the user has one of `roles` (admins may do everything).
-    pub fn require(&self, roles: &[Role], what: &str) -> ApiResult<()> {
-        if self.user.role == Role::Admin || roles.contains(&self.user.role) {
-            Ok(())
-        } else {
-            Err(ApiError::Forbidden(format!(
-                "a {} may not {what}",
-                self.user.role.as_str()
-            )))
-        }
-    }
-}
-
 /// The token of a request: bearer header, else the session cookie.
 pub fn request_token(headers: &HeaderMap) -> Option<String> {
     if let Some(t) = headers

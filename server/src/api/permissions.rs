@@ -33,8 +33,16 @@ impl<P: Permission> FromRequestParts<AppState> for Allowed<P> {
 
     async fn from_request_parts(parts: &mut Parts, state: &AppState) -> ApiResult<Self> {
         let me = CurrentUser::from_request_parts(parts, state).await?;
-        me.require(P::ROLES, P::WHAT)?;
-        Ok(Allowed(me, PhantomData))
+        let role = me.user.role;
+        if role == Role::Admin || P::ROLES.contains(&role) {
+            Ok(Allowed(me, PhantomData))
+        } else {
+            Err(ApiError::Forbidden(format!(
+                "a {} may not {}",
+                role.as_str(),
+                P::WHAT
+            )))
+        }
     }
 }
 
