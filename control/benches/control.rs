@@ -15,15 +15,13 @@ use std::hint::black_box;
 use std::time::Duration;
 
 fn config() -> SimConfig {
-    let trajectory = Trajectory::Group1;
-    SimConfig {
-        plant: PlantParams::nominal(),
-        disturbance: trajectory.default_disturbance(),
-        trajectory,
-        duration_s: 60.0,
-        seed: 2026,
-        bounds: Bounds::PAPER,
-    }
+    SimConfig::new(
+        PlantParams::nominal(),
+        Trajectory::Group1,
+        60.0,
+        2026,
+        Bounds::PAPER,
+    )
 }
 
 /// Measurements and references along a real run, so each step sees realistic, changing inputs.

@@ -28,6 +28,25 @@ pub struct SimConfig {
 }
 
 impl SimConfig {
+    /// The experiment with the trajectory's own disturbance (the paper's d_L for Groups 2 and
+    /// 3, none otherwise).
+    pub fn new(
+        plant: PlantParams,
+        trajectory: Trajectory,
+        duration_s: f64,
+        seed: u64,
+        bounds: Bounds,
+    ) -> Self {
+        SimConfig {
+            plant,
+            disturbance: trajectory.default_disturbance(),
+            trajectory,
+            duration_s,
+            seed,
+            bounds,
+        }
+    }
+
     /// The loop a controller for this experiment is built for.
     pub fn loop_setup(&self) -> LoopSetup {
         LoopSetup {
@@ -231,14 +250,7 @@ mod tests {
     #[test]
     fn each_signal_is_in_its_column() {
         let trajectory = Trajectory::Group2;
-        let cfg = SimConfig {
-            plant: PlantParams::nominal(),
-            disturbance: trajectory.default_disturbance(),
-            trajectory,
-            duration_s: 0.5,
-            seed: 7,
-            bounds: Bounds::PAPER,
-        };
+        let cfg = SimConfig::new(PlantParams::nominal(), trajectory, 0.5, 7, Bounds::PAPER);
         let gains = Gains::default_for(ControllerKind::DlfnnNtsmc);
         let trace = run(&cfg, &mut gains.build(cfg.loop_setup()));
         assert_eq!(trace.len(), 500);
@@ -282,14 +294,7 @@ mod tests {
     #[test]
     fn an_empty_run_has_empty_signals() {
         let trajectory = Trajectory::Group1;
-        let cfg = SimConfig {
-            plant: PlantParams::nominal(),
-            disturbance: trajectory.default_disturbance(),
-            trajectory,
-            duration_s: 0.0,
-            seed: 1,
-            bounds: Bounds::PAPER,
-        };
+        let cfg = SimConfig::new(PlantParams::nominal(), trajectory, 0.0, 1, Bounds::PAPER);
         let trace = run(
             &cfg,
             &mut Gains::default_for(ControllerKind::Pid).build(cfg.loop_setup()),

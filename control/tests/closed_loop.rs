@@ -8,15 +8,13 @@ use carpal_control::trajectory::Trajectory;
 use carpal_control::{Bounds, PerJoint};
 
 fn config(preset: Preset, group: u8, seed: u64) -> SimConfig {
-    let trajectory = Trajectory::group(group).unwrap();
-    SimConfig {
-        plant: preset.params(),
-        disturbance: trajectory.default_disturbance(),
-        trajectory,
-        duration_s: 60.0,
+    SimConfig::new(
+        preset.params(),
+        Trajectory::group(group).unwrap(),
+        60.0,
         seed,
-        bounds: Bounds::PAPER,
-    }
+        Bounds::PAPER,
+    )
 }
 
 fn simulate(cfg: &SimConfig, kind: ControllerKind) -> (Trace, PerJoint<JointMetrics>) {

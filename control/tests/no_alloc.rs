@@ -46,14 +46,7 @@ fn allocations_during(f: impl FnOnce()) -> usize {
 #[test]
 fn controller_and_plant_steps_do_not_allocate() {
     let trajectory = Trajectory::Group2;
-    let cfg = SimConfig {
-        plant: PlantParams::nominal(),
-        disturbance: trajectory.default_disturbance(),
-        trajectory,
-        duration_s: 2.0,
-        seed: 3,
-        bounds: Bounds::PAPER,
-    };
+    let cfg = SimConfig::new(PlantParams::nominal(), trajectory, 2.0, 3, Bounds::PAPER);
     for kind in ControllerKind::ALL {
         for preset in [GainPreset::Default, GainPreset::Paper] {
             let mut c = Gains::preset(kind, preset).build(cfg.loop_setup());

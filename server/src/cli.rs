@@ -420,14 +420,13 @@ fn tune_cmd(
     }
     let trajectory = Trajectory::Group1;
     let cfg = TuneConfig {
-        sim: carpal_control::sim::SimConfig {
-            plant: Preset::from(plant).params(),
-            disturbance: trajectory.default_disturbance(),
+        sim: carpal_control::sim::SimConfig::new(
+            Preset::from(plant).params(),
             trajectory,
-            duration_s: 60.0,
-            seed: TUNING_SEED,
-            bounds: Bounds::PAPER,
-        },
+            60.0,
+            TUNING_SEED,
+            Bounds::PAPER,
+        ),
         budget,
         seed,
         threads: std::thread::available_parallelism().map_or(1, |n| n.get()),

@@ -148,13 +148,12 @@ impl ExperimentArgs {
     /// The closed-loop experiment these arguments describe.
     pub fn sim_config(&self) -> Result<SimConfig, String> {
         let trajectory = Trajectory::group(self.group).expect("clap keeps the group in 1..=3");
-        Ok(SimConfig {
-            plant: self.plant_params()?,
-            disturbance: trajectory.default_disturbance(),
+        Ok(SimConfig::new(
+            self.plant_params()?,
             trajectory,
-            duration_s: self.duration_s,
-            seed: self.seed,
-            bounds: Bounds {
+            self.duration_s,
+            self.seed,
+            Bounds {
                 target: match self.bound_target {
                     TargetArg::State => BoundTarget::State,
                     TargetArg::Error => BoundTarget::Error,
@@ -162,7 +161,7 @@ impl ExperimentArgs {
                 theta_max_deg: [self.theta_max_deg; JOINTS],
                 theta_v_max_deg_s: [self.theta_v_max_deg_s; JOINTS],
             },
-        })
+        ))
     }
 }
 

@@ -150,14 +150,13 @@ fn plan_of(req: CompareRequest) -> Result<Plan, String> {
             "params given for {extra:?}, which is not among the controllers to run"
         ));
     }
-    let sim = SimConfig {
-        plant: preset.params(),
-        disturbance: trajectory.default_disturbance(),
+    let sim = SimConfig::new(
+        preset.params(),
         trajectory,
         duration_s,
-        seed: req.seed.unwrap_or(DEFAULT_SEED),
-        bounds: bounds.to_bounds(),
-    };
+        req.seed.unwrap_or(DEFAULT_SEED),
+        bounds.to_bounds(),
+    );
     // The same check a run makes, before any run starts.
     let setup = sim.loop_setup();
     for g in &gains {

@@ -90,14 +90,13 @@ struct Work {
 impl Work {
     fn new() -> Self {
         let trajectory = Trajectory::Group1;
-        let sim = SimConfig {
-            plant: Preset::Nominal.params(),
-            disturbance: trajectory.default_disturbance(),
+        let sim = SimConfig::new(
+            Preset::Nominal.params(),
             trajectory,
-            duration_s: 0.0,
-            seed: 1,
-            bounds: carpal_control::Bounds::PAPER,
-        };
+            0.0,
+            1,
+            carpal_control::Bounds::PAPER,
+        );
         let ctrl = Gains::default_for(ControllerKind::DlfnnNtsmc).build(sim.loop_setup());
         let device = SimDevice::new(sim.plant, 1, sim.disturbance);
         Work {

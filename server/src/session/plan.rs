@@ -183,14 +183,13 @@ pub fn gains(controller: &str, params: Option<&serde_json::Value>) -> Result<Gai
 
 /// The model the controllers are built for (the nominal robot).
 fn sim_config(bounds: &SessionBounds, duration_s: f64, trajectory: &Trajectory) -> SimConfig {
-    SimConfig {
-        plant: PlantParams::nominal(),
-        trajectory: trajectory.clone(),
-        disturbance: trajectory.default_disturbance(),
+    SimConfig::new(
+        PlantParams::nominal(),
+        trajectory.clone(),
         duration_s,
-        seed: 0,
-        bounds: bounds.to_bounds(),
-    }
+        0,
+        bounds.to_bounds(),
+    )
 }
 
 /// The loop set-up a controller is built for.
