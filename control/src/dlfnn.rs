@@ -23,6 +23,7 @@
 //! ṡ = D − D̂ − …): ŵ̇ = η4·s·φ, ŵ̇_f = η1·s·(∂φ/∂w_f)ᵀŵ, ŵ̇_r1 = η2·s·(∂φ/∂w_r1)ᵀŵ,
 //! ŵ̇_r2 = η3·s·(∂φ/∂w_r2)ᵀŵ, with an optional σ-modification leak on ŵ.
 
+use crate::lanes::exp_lanes;
 use nalgebra::{SMatrix, SVector};
 use serde::{Deserialize, Serialize};
 
@@ -197,13 +198,21 @@ impl Dlfnn {
             x
         };
         self.x = x;
+        // All 22 exponents first, then one exp over them all (see `lanes`).
+        let mut arg = [0.0; 2 * MF];
         for m in 0..2 {
             let (y1, _) = self.layer1(x[m], self.wf[m]);
             let inv_b2 = self.inv_b2[m];
             for k in 0..MF {
                 let z = y1 + self.wr[m][k] * self.mu_prev[m][k] - self.centres[m][k];
                 self.z[m][k] = z;
-                self.mu[m][k] = (-z * z * inv_b2).exp();
+                arg[m * MF + k] = -z * z * inv_b2;
+            }
+        }
+        let mu = exp_lanes(&arg);
+        for m in 0..2 {
+            for k in 0..MF {
+                self.mu[m][k] = mu[m * MF + k];
             }
         }
         // Layers 3-4: Y4 = Σ_n w_n φ_n = Σ_k μ_1k Σ_j w_kj μ_2j = μ1ᵀ·(W·μ2). One pass over W
@@ -276,18 +285,19 @@ impl Dlfnn {
 
     /// Y4 for explicit feedback weights at the current memories (for gradient checks).
     pub fn output_with(&self, x: [f64; 2], wf: [f64; 2], wr: [[f64; MF]; 2]) -> f64 {
-        let mut mu = [[0.0; MF]; 2];
+        let mut arg = [0.0; 2 * MF];
         for m in 0..2 {
             let (y1, _) = self.layer1(x[m], wf[m]);
             for k in 0..MF {
                 let z = y1 + wr[m][k] * self.mu_prev[m][k] - self.centres[m][k];
-                mu[m][k] = (-z * z * self.inv_b2[m]).exp();
+                arg[m * MF + k] = -z * z * self.inv_b2[m];
             }
         }
+        let mu = exp_lanes(&arg);
         let mut y = 0.0;
         for k in 0..MF {
             for j in 0..MF {
-                y += self.w[(k, j)] * mu[0][k] * mu[1][j];
+                y += self.w[(k, j)] * mu[k] * mu[MF + j];
             }
         }
         y
