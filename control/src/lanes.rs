@@ -1,7 +1,8 @@
-//! `exp` over a whole array at once, for the networks' Gaussian memberships.
+//! `exp` over a whole array at once, for the DLFNN's Gaussian memberships.
 //!
 //! The DLFNN evaluates 22 memberships per joint and period, each an `exp`; glibc's `exp` is a call
-//! per value (about 4 ns here) and was a quarter of a closed-loop run. [`exp_lanes`] is written
+//! per value (about 4 ns here) and was a quarter of a closed-loop run. (RBFNN-SMC's 11 per
+//! joint stay on libm: through this function its step measured slower, 275 against 230 ns.) [`exp_lanes`] is written
 //! without branches or calls so that the compiler evaluates several lanes per instruction:
 //! Cody–Waite reduction x = n·ln 2 + r with |r| ≤ ln 2 / 2, then exp(r) by its Taylor series to
 //! degree 13 (the first term left out, r¹⁴/14!, is below 5·10⁻¹⁸), then a scale by 2ⁿ built from

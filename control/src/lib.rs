@@ -8,7 +8,7 @@
 //! - [`plant`]: the simulated antagonistic PM wrist (paper eqs 1-11 plus valve delay and lag,
 //!   hysteresis, creep, FE-AA coupling, the patient's passive wrist, an IMU).
 //! - [`dlfnn`]: the double-loop fuzzy neural network disturbance estimator (eqs 14-26, 44).
-//! - [`lanes`]: `exp` over an array, branch-free so that it vectorises (the networks' memberships).
+//! - [`lanes`]: `exp` over an array, branch-free so that it vectorises (the DLFNN's memberships).
 //! - [`ntsmc`]: the switching non-singular terminal sliding surface and control law (eqs 31-33).
 //! - [`constraint`]: the exponential constraint terms (eqs 27-30).
 //! - [`dlfnn_ntsmc`]: the paper's controller: DLFNN estimate + switching NTSMC + constraint

@@ -22,7 +22,6 @@ use serde::{Deserialize, Serialize};
 
 use super::{check_per_joint, check_positive, check_setup, inputs_finite, sat};
 use crate::joint::{Command, Controller, JOINTS, LoopSetup, Measurement, PerJoint, Reference};
-use crate::lanes::exp_lanes;
 
 /// Number of hidden Gaussian neurons (the paper's m = 11).
 pub const RBF_NEURONS: usize = 11;
@@ -182,12 +181,12 @@ impl RbfnnSmc {
     /// Hidden-layer outputs h(X) for X = [θ, θ̇].
     #[inline]
     fn hidden(&self, theta: f64, omega: f64) -> [f64; RBF_NEURONS] {
-        let mut arg = [0.0; RBF_NEURONS];
-        for (x, c) in arg.iter_mut().zip(&self.centres) {
+        let mut h = [0.0; RBF_NEURONS];
+        for (hj, c) in h.iter_mut().zip(&self.centres) {
             let (a, b) = (theta - c[0], omega - c[1]);
-            *x = -(a * a + b * b) * self.inv_two_delta_sq;
+            *hj = (-(a * a + b * b) * self.inv_two_delta_sq).exp();
         }
-        exp_lanes(&arg)
+        h
     }
 }
 
