@@ -215,21 +215,26 @@ impl Dlfnn {
                 self.mu[m][k] = mu[m * MF + k];
             }
         }
-        // Layers 3-4: Y4 = Σ_n w_n φ_n = Σ_k μ_1k Σ_j w_kj μ_2j = μ1ᵀ·(W·μ2). One pass over W
-        // (column-major: column j holds w_kj, k = 0..10) gives A = W·μ2 and B = Wᵀ·μ1 together.
-        // A is summed in a local array so that it stays in registers across the columns
-        // (same operations in the same order as summing into `self.a`).
+        // Layers 3-4: Y4 = Σ_n w_n φ_n = Σ_k μ_1k Σ_j w_kj μ_2j = μ1ᵀ·(W·μ2), and B = Wᵀ·μ1 for
+        // the gradients. Each sum runs over its own index in the inner loop's lanes, in local
+        // arrays that stay in registers: A_k accumulates over the columns j, B_j over the rows
+        // k. (Summing B_j as a dot product per column was one chain of 11 dependent additions
+        // per column, 0.67 against 0.64 µs per step; the order of every sum is the same.)
         let (mu1, mu2) = (&self.mu[0], &self.mu[1]);
         let mut a = [0.0; MF];
         for (j, col) in self.w.column_iter().enumerate() {
-            let mut bj = 0.0;
             for k in 0..MF {
                 a[k] += col[k] * mu2[j];
-                bj += col[k] * mu1[k];
             }
-            self.b[j] = bj;
+        }
+        let mut b = [0.0; MF];
+        for k in 0..MF {
+            for j in 0..MF {
+                b[j] += self.w[(k, j)] * mu1[k];
+            }
         }
         self.a = SVector::from(a);
+        self.b = SVector::from(b);
         self.y4 = mu1.dot(&self.a);
         self.y4
     }
