@@ -125,13 +125,7 @@ impl ExperimentArgs {
         let Some(path) = &self.plant_file else {
             return Ok(Preset::from(self.plant).params());
         };
-        let text = std::fs::read_to_string(path)
-            .map_err(|e| format!("cannot read plant file {}: {e}", path.display()))?;
-        let p: PlantParams = toml::from_str(&text).map_err(|e| {
-            let msg = e.to_string();
-            let first = msg.lines().next().unwrap_or("parse error").to_owned();
-            format!("plant file {} does not parse: {first}", path.display())
-        })?;
+        let p: PlantParams = read_toml("plant file", path)?;
         p.validate()
             .map_err(|e| format!("plant file {}: {e}", path.display()))?;
         Ok(p)
@@ -165,15 +159,27 @@ impl ExperimentArgs {
     }
 }
 
+/// Read and parse a TOML file; the error is one line that names the file, the place and the
+/// reason ("gains file g.toml does not parse: line 1, column 1: missing field `controller`").
+/// toml's own message puts the reason on a later line, after a quote of the source.
+fn read_toml<T: serde::de::DeserializeOwned>(what: &str, path: &Path) -> Result<T, String> {
+    let text = std::fs::read_to_string(path)
+        .map_err(|e| format!("cannot read {what} {}: {e}", path.display()))?;
+    toml::from_str(&text).map_err(|e| {
+        let place = e.span().map_or(String::new(), |span| {
+            let before = &text[..span.start.min(text.len())];
+            let line = before.matches('\n').count() + 1;
+            let column = before.rsplit('\n').next().map_or(0, |l| l.chars().count()) + 1;
+            format!("line {line}, column {column}: ")
+        });
+        let reason = e.message().trim_end().replace('\n', "; ");
+        format!("{what} {} does not parse: {place}{reason}", path.display())
+    })
+}
+
 /// Read a gains file (TOML, as `carpal tune` writes it) and check its parameters.
 pub fn load_gains(path: &Path) -> Result<Gains, String> {
-    let text = std::fs::read_to_string(path)
-        .map_err(|e| format!("cannot read gains file {}: {e}", path.display()))?;
-    let g: Gains = toml::from_str(&text).map_err(|e| {
-        let msg = e.to_string();
-        let first = msg.lines().next().unwrap_or("parse error").to_owned();
-        format!("gains file {} does not parse: {first}", path.display())
-    })?;
+    let g: Gains = read_toml("gains file", path)?;
     g.validate()
         .map_err(|e| format!("gains file {}: {e}", path.display()))?;
     Ok(g)

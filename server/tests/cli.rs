@@ -140,6 +140,8 @@ fn a_gains_file_that_does_not_parse_is_a_clear_error() {
     );
     let out = simulate_with_gains("1", "pid", p.to_str().unwrap());
     assert_clear_error(&out, "does not parse");
+    // The one line says where and why, not only that toml failed.
+    assert_clear_error(&out, "line 6, column 1: unknown field `gain`");
     let out = simulate_with_gains("1", "pid", "/nonexistent/g.toml");
     assert_clear_error(&out, "cannot read");
 }
