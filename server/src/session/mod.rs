@@ -157,7 +157,15 @@ impl Robot {
         }
         match tokio::time::timeout(Duration::from_secs(5), rx).await {
             Ok(Ok(r)) => r,
-            _ => Err("the control thread did not answer".to_owned()),
+            _ => {
+                // The caller hears that the robot did not start, so it must not: withdraw the
+                // start and queue a stop behind it. A thread that takes the start up late then
+                // ends it within a period, and the recorder, finding no pending start, stops
+                // it too.
+                self.take_pending(id);
+                let _ = self.send(ToControl::Stop);
+                Err("the control thread did not answer".to_owned())
+            }
         }
     }
 
@@ -206,5 +214,59 @@ pub fn device_timing(s: &StatusSnapshot) -> LoopTiming {
         wake_max_us: s.wake_max_us,
         overruns: s.overruns,
         ..LoopTiming::default()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::rt::supervisor::SupervisorLimits;
+    use carpal_control::controllers::{ControllerKind, Gains};
+    use carpal_control::plant::PlantParams;
+    use carpal_control::sim::SimConfig;
+    use carpal_control::trajectory::{Disturbance, Trajectory};
+    use rtrb::RingBuffer;
+
+    /// A robot whose "control thread" is this test: it holds the other end of the command ring
+    /// and never answers.
+    fn silent_robot() -> (Arc<Robot>, rtrb::Consumer<ToControl>) {
+        let (commands, from_robot) = RingBuffer::new(8);
+        let h = ControlHandle {
+            commands,
+            samples: RingBuffer::new(1).1,
+            events: RingBuffer::new(1).1,
+            thread: std::thread::spawn(|| {}),
+            status: Arc::new(LiveStatus::default()),
+        };
+        (Robot::new(h, "sim", "virtual").0, from_robot)
+    }
+
+    #[tokio::test(start_paused = true)]
+    async fn a_start_the_thread_does_not_answer_is_withdrawn_and_stopped() {
+        let (robot, mut thread) = silent_robot();
+        let sim = SimConfig::new(
+            PlantParams::nominal(),
+            Trajectory::Group1,
+            1.0,
+            1,
+            carpal_control::Bounds::PAPER,
+        );
+        let run = Box::new(Run {
+            id: 7,
+            controller: Gains::default_for(ControllerKind::Pid).build(sim.loop_setup()),
+            trajectory: Trajectory::Group1,
+            periods: 1000,
+            limits: SupervisorLimits::new([40.0; 3], [100.0; 3]),
+            disturbance: Disturbance::None,
+        });
+        // Paused time: the 5 s wait for the answer elapses at once.
+        let why = robot.start(run, sim.metrics_config()).await.unwrap_err();
+        assert!(why.contains("did not answer"), "{why}");
+        // The start is withdrawn, so a late Started finds nothing to record ...
+        assert!(robot.take_pending(7).is_none());
+        // ... and a stop is queued right behind it, so a late start ends at once.
+        assert!(matches!(thread.pop(), Ok(ToControl::Start(r)) if r.id == 7));
+        assert!(matches!(thread.pop(), Ok(ToControl::Stop)));
+        assert!(thread.pop().is_err());
     }
 }

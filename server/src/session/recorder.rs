@@ -6,7 +6,7 @@
 
 use super::{Pending, Robot};
 use crate::model::{ByJoint, LoopTiming, Status};
-use crate::rt::control::{End, Event, Sample};
+use crate::rt::control::{End, Event, Sample, ToControl};
 use crate::rt::supervisor::Fault;
 use crate::store::Store;
 use crate::store::samples::{CHUNK, decode};
@@ -146,7 +146,10 @@ async fn handle(robot: &Arc<Robot>, store: &Store, ev: Event, current: &mut Opti
     match ev {
         Event::Started { id } => {
             let Some(Pending { metrics, reply }) = robot.take_pending(id) else {
-                tracing::error!(session = id, "started without a pending start");
+                // Its start was withdrawn (Robot::start timed out): nobody records it, so it
+                // must not move the robot.
+                tracing::error!(session = id, "started without a pending start: stopping it");
+                let _ = robot.send(ToControl::Stop);
                 return;
             };
             *current = Some(Recording {
