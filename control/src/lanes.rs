@@ -1,17 +1,18 @@
 //! `exp` over a whole array at once, for the DLFNN's Gaussian memberships.
 //!
-//! The DLFNN evaluates 22 memberships per joint and period, each an `exp`; glibc's `exp` is a call
-//! per value (about 4 ns here) and was a quarter of a closed-loop run. (RBFNN-SMC's 11 per
-//! joint stay on libm: through this function its step measured slower, 275 against 230 ns.) [`exp_lanes`] is written
-//! without branches or calls so that the compiler evaluates several lanes per instruction:
+//! The DLFNN evaluates 22 memberships per joint and period, each an `exp`. glibc's `exp` is a
+//! call per value (about 4 ns here) and was a quarter of a closed-loop run. [`exp_lanes`] has
+//! no branches or calls, so the compiler evaluates two lanes per SSE2 instruction:
 //! Cody–Waite reduction x = n·ln 2 + r with |r| ≤ ln 2 / 2, then exp(r) by its Taylor series to
 //! degree 13 (the first term left out, r¹⁴/14!, is below 5·10⁻¹⁸), then a scale by 2ⁿ built from
 //! the exponent bits in two halves, so that results in the subnormal range are right too.
 //!
-//! Only IEEE additions, multiplications and integer operations: the result is the same bits on
-//! every machine (no fused multiply-add), unlike libm, whose `exp` differs between CPUs. The
-//! error is within 1 ulp of glibc's `exp`, and about 9 % of the memberships' arguments give
-//! the neighbouring double (tests below). No printed result of `carpal compare` changed.
+//! Only IEEE additions, multiplications and integer operations, and no fused multiply-add: the
+//! same bits on every machine, whereas libm picks its implementation by CPU (here
+//! `__exp_fma`). The result is within 1 ulp of glibc's; about 9 % of the memberships'
+//! arguments land on the neighbouring double (tests below). No printed result of
+//! `carpal compare` changed. (RBFNN-SMC's 11 memberships per joint stay on libm: through this
+//! function its step measured slower, 275 against 230 ns.)
 
 /// ln 2 split so that n·LN2_HI is exact for |n| < 2²¹ (fdlibm's constants).
 const LN2_HI: f64 = f64::from_bits(0x3FE6_2E42_FEE0_0000);
