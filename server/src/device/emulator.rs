@@ -8,9 +8,11 @@
 //! `corrupt N` (flip a byte in each of the next N frames), `drop N` (skip the next N
 //! measurements), `freeze` (repeat the last measurement: stale sensor), `silence` (send
 //! nothing), `resume` (undo freeze and silence), `disappear` (close the pty: the port is gone),
-//! `reappear` (a new pty behind the same `--port` link), `quit`; and `stats`, which answers
-//! `ok: stats {JSON}` with what the emulator did (measurements written, frames the pty would
-//! not take, how late its loop ran), to tell frames never sent from frames lost on the way.
+//! `reappear` (a new pty behind the same `--port` link), `device-id N` (answer the next HELLOs
+//! with serial number N: with `disappear` and `reappear`, a different robot), `quit`; and
+//! `stats`, which answers `ok: stats {JSON}` with what the emulator did (measurements written,
+//! frames the pty would not take, how late its loop ran), to tell frames never sent from frames
+//! lost on the way.
 
 use super::Device;
 use super::protocol::{
@@ -28,6 +30,9 @@ use std::sync::mpsc;
 
 /// SCHED_FIFO priority of the emulator's 1 kHz loop (when permitted).
 const EMULATOR_PRIORITY: u8 = 60;
+
+/// The serial number HELLO_ACK carries until `device-id` changes it.
+const DEVICE_ID: u32 = 0xCA4FA1;
 
 /// A pseudo-terminal: the master end (ours) and the slave's path (the server's port).
 struct Pty {
@@ -172,6 +177,7 @@ pub fn run(port: Option<&Path>, seed: u64) -> Result<(), String> {
     let mut faults = Faults::default();
     let (mut configured, mut armed, mut watchdog_tripped) = (false, false, false);
     let mut watchdog_ms: u16 = 50;
+    let mut device_id = DEVICE_ID;
     let (mut dp_bar, mut last_cmd_ns, mut cmd_seq) = ([0.0f64; 3], now_ns(), 0u16);
     let mut seq: u16 = 0;
     let mut frozen: Option<Measurement> = None;
@@ -198,6 +204,7 @@ pub fn run(port: Option<&Path>, seed: u64) -> Result<(), String> {
                 Some("drop") => faults.drop = n(&mut it),
                 Some("freeze") => faults.freeze = true,
                 Some("silence") => faults.silence = true,
+                Some("device-id") => device_id = n(&mut it),
                 Some("resume") => {
                     faults.freeze = false;
                     faults.silence = false;
@@ -267,7 +274,7 @@ pub fn run(port: Option<&Path>, seed: u64) -> Result<(), String> {
                         if nr < replies.len() {
                             replies[nr] = Some(Message::HelloAck(HelloAck {
                                 version,
-                                device_id: 0xCA4FA1,
+                                device_id,
                                 firmware_version: 0x0100,
                                 capabilities: protocol::Capabilities(
                                     protocol::Capabilities::DIAG
