@@ -16,8 +16,18 @@
 //! If the port fails or disappears, calls fail with [`DeviceError::Disconnected`] (the
 //! supervisor vents the robot and faults a running session) and the device tries to reopen the
 //! port at most every [`SerialConfig::reconnect_ms`], handshaking again when it comes back.
-//! Reopening allocates (the serialport crate, the reader thread and its ring): it happens only
-//! while the link is down.
+//!
+//! **Reconnecting never waits on the control thread either.** Opening a port allocates and may
+//! block (the serialport crate, the reader thread and its ring), and the handshake waits up to
+//! 3 × 100 ms for HELLO_ACK; on the control thread that would hold up every period, an e-stop
+//! included, for that long. So a connector thread of the device's own (`carpal-connect`,
+//! started by [`SerialDevice::open`]) opens the port when asked and hands it back through a
+//! one-slot wait-free ring, and the handshake is a state machine ([`Link`]) that each call
+//! advances by one step: take the port if it is ready, decode what came in, send HELLO when it
+//! is due. Every call returns at once, with `Disconnected` until HELLO_ACK is in. A port the
+//! device lets go of goes back to the connector to be dropped, since the drop can free the
+//! ring. Only [`SerialDevice::open`], before the control thread runs, opens and handshakes on
+//! the caller's thread and waits.
 
 use super::protocol::{
     self, CommandDp, Decoder, Frame, Hello, MAX_WIRE_LEN, Message, PROTOCOL_VERSION, Sender,
@@ -31,6 +41,11 @@ use std::os::fd::{FromRawFd, IntoRawFd, OwnedFd, RawFd};
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Duration;
+
+/// How long the host waits for HELLO_ACK before it sends HELLO again (ns), and how many HELLOs
+/// it sends (docs/device-protocol.md §6.2).
+const HELLO_WAIT_NS: u64 = 100_000_000;
+const HELLO_TRIES: u8 = 3;
 
 /// How to reach the bridge.
 #[derive(Clone, Debug, PartialEq)]
@@ -229,10 +244,124 @@ fn reader(fd: Arc<OwnedFd>, mut tx: rtrb::Producer<u8>, flags: Arc<ReaderFlags>)
     }
 }
 
+/// What the device asks of its connector thread.
+#[derive(Debug, Default)]
+struct ConnectorFlags {
+    /// Open the port (set by the device, cleared by the connector when it starts on it).
+    open: AtomicBool,
+    /// The device is gone: the connector ends.
+    stop: AtomicBool,
+}
+
+/// The device's side of its connector thread, which does for the control thread what must not
+/// happen there: it opens ports (allocates, may block) and drops the ones let go of.
+struct Connector {
+    thread: std::thread::Thread,
+    flags: Arc<ConnectorFlags>,
+    /// The answer to an `open` request: the port, or None if it would not open. One request is
+    /// out at a time, so one slot suffices.
+    opened: rtrb::Consumer<Option<Port>>,
+    /// Ports for the connector to drop.
+    retired: rtrb::Producer<Port>,
+}
+
+impl Connector {
+    fn spawn(cfg: &SerialConfig) -> Result<Connector, String> {
+        let (opened_tx, opened) = rtrb::RingBuffer::new(1);
+        // One port is alive at a time and the connector drops it before it opens the next:
+        // one slot would do; the second is slack.
+        let (retired, retired_rx) = rtrb::RingBuffer::new(2);
+        let flags = Arc::new(ConnectorFlags::default());
+        let (cfg, cflags) = (cfg.clone(), flags.clone());
+        let thread = std::thread::Builder::new()
+            .name("carpal-connect".into())
+            .spawn(move || connector(cfg, cflags, opened_tx, retired_rx))
+            .map_err(|e| format!("cannot start the connector thread: {e}"))?
+            .thread()
+            .clone();
+        Ok(Connector {
+            thread,
+            flags,
+            opened,
+            retired,
+        })
+    }
+
+    /// Ask for the port to be opened; the answer comes through `opened`. Wait-free: a store,
+    /// and `unpark`, which is an atomic swap and at most a futex wake (no lock, no allocation).
+    fn request_open(&self) {
+        self.flags.open.store(true, Ordering::Release);
+        self.thread.unpark();
+    }
+
+    /// Hand a port over to be dropped. Should the ring ever be full (it cannot, see `spawn`)
+    /// the port is dropped here after all.
+    fn retire(&mut self, port: Port) {
+        let _ = self.retired.push(port);
+        self.thread.unpark();
+    }
+}
+
+impl Drop for Connector {
+    fn drop(&mut self) {
+        self.flags.stop.store(true, Ordering::Release);
+        self.thread.unpark();
+    }
+}
+
+/// The connector thread: drop the ports handed back, open one when asked, sleep otherwise. An
+/// ordinary thread: nothing here is in a hurry.
+fn connector(
+    cfg: SerialConfig,
+    flags: Arc<ConnectorFlags>,
+    mut opened: rtrb::Producer<Option<Port>>,
+    mut retired: rtrb::Consumer<Port>,
+) {
+    loop {
+        // Dropping a port stops its reader, which then closes the descriptor.
+        while let Ok(port) = retired.pop() {
+            drop(port);
+        }
+        if flags.stop.load(Ordering::Acquire) {
+            return;
+        }
+        if flags.open.swap(false, Ordering::AcqRel) {
+            // The slot is free: the device asks again only after it took the last answer.
+            let _ = opened.push(Port::open(&cfg).ok());
+            continue;
+        }
+        // Every request, retired port and stop unparks us; a spurious wake-up just loops.
+        std::thread::park();
+    }
+}
+
+/// Where the link is, as seen between two calls.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Link {
+    /// Handshaken: frames flow both ways.
+    Up,
+    /// No port. `opening`: the connector thread is opening one; otherwise the next attempt
+    /// waits for [`SerialConfig::reconnect_ms`] to pass.
+    Down {
+        /// The connector has been asked for a port and has not answered yet.
+        opening: bool,
+    },
+    /// A port, waiting for HELLO_ACK: HELLO sent `sent` times (0 to 3), the last at `at_ns`.
+    Hello {
+        /// HELLOs sent on this port.
+        sent: u8,
+        /// When the last one went out (ns, [`now_ns`]).
+        at_ns: u64,
+    },
+}
+
 /// The bridge on a serial port.
 pub struct SerialDevice {
     cfg: SerialConfig,
+    /// Some exactly when `link` is `Up` or `Hello`.
     port: Option<Port>,
+    link: Link,
+    connector: Connector,
     decoder: Decoder,
     seq: u16,
     bridge_seq: SeqTracker,
@@ -243,6 +372,7 @@ pub struct SerialDevice {
     last_imu_seq: Option<u16>,
     /// When the last valid frame arrived (ns).
     last_rx_ns: u64,
+    /// The earliest time the connector may be asked for a port again (ns).
     next_reconnect_ns: u64,
     counters: LinkCounters,
     /// DIAG frames received (the answer to GET_DIAG, for round-trip timing).
@@ -278,11 +408,16 @@ impl std::fmt::Display for ConnectError {
 }
 
 impl SerialDevice {
-    /// Open the port and handshake (three HELLOs, 100 ms apart). Fails with a message for the operator.
+    /// Open the port and handshake (three HELLOs, 100 ms apart), waiting on the caller's thread:
+    /// this runs before the control thread does. Fails with a message for the operator.
     pub fn open(cfg: SerialConfig) -> Result<Self, String> {
+        let connector =
+            Connector::spawn(&cfg).map_err(|e| format!("serial device {}: {e}", cfg.path))?;
         let mut d = SerialDevice {
             cfg,
             port: None,
+            link: Link::Down { opening: false },
+            connector,
             decoder: Decoder::new(Sender::Bridge),
             seq: 0,
             bridge_seq: SeqTracker::default(),
@@ -303,42 +438,95 @@ impl SerialDevice {
         Ok(d)
     }
 
+    /// The first connection: open the port here and run the handshake to its end.
     fn connect(&mut self) -> Result<(), ConnectError> {
-        self.port = Some(Port::open(&self.cfg).map_err(ConnectError::Open)?);
+        let port = Port::open(&self.cfg).map_err(ConnectError::Open)?;
+        self.begin_handshake(port);
+        while !self.handshake()? {
+            std::thread::sleep(Duration::from_millis(1));
+        }
+        Ok(())
+    }
+
+    /// Where the link is.
+    pub fn link(&self) -> Link {
+        self.link
+    }
+
+    /// A new port: start the handshake. The link starts its decoder, sequence tracking and
+    /// clock afresh.
+    fn begin_handshake(&mut self, port: Port) {
+        self.port = Some(port);
+        self.link = Link::Hello { sent: 0, at_ns: 0 };
         self.decoder.reset();
         self.counters.lost += self.bridge_seq.lost;
         self.bridge_seq = SeqTracker::default();
         self.clock.reset();
+        // docs/device-protocol.md §6.2: one 0x00 first (closes whatever the bridge had half
+        // received).
+        self.resync = true;
+    }
+
+    /// One step of the handshake (§6.2), never waiting: decode what came in, and send HELLO
+    /// if none went out yet or the last one had no HELLO_ACK within 100 ms, three at most.
+    /// Ok(true) once HELLO_ACK is in and accepted. On an error the port is dropped.
+    fn handshake(&mut self) -> Result<bool, ConnectError> {
+        let Link::Hello { sent, at_ns } = self.link else {
+            return Ok(self.link == Link::Up);
+        };
+        match self.poll() {
+            Ok(true) => {
+                self.link = Link::Up;
+                return Ok(true);
+            }
+            Ok(false) => {}
+            Err(e) => {
+                self.drop_port();
+                return Err(ConnectError::Device(e));
+            }
+        }
+        let now = now_ns();
+        if sent > 0 && now - at_ns < HELLO_WAIT_NS {
+            return Ok(false);
+        }
+        if sent == HELLO_TRIES {
+            self.drop_port();
+            return Err(ConnectError::NoAnswer);
+        }
+        if let Err(e) = self.send(self.hello()) {
+            self.drop_port();
+            return Err(ConnectError::Device(e));
+        }
+        self.link = Link::Hello {
+            sent: sent + 1,
+            at_ns: now,
+        };
+        Ok(false)
+    }
+
+    /// The HELLO for this configuration.
+    fn hello(&self) -> Message {
         let mut p0 = [0u16; 3];
         for (j, p) in p0.iter_mut().enumerate() {
             *p = protocol::bar_to_mbar_u16(self.cfg.p0_bar[j]).unwrap_or(0);
         }
-        let hello = Message::Hello(Hello {
+        Message::Hello(Hello {
             version_min: PROTOCOL_VERSION,
             version_max: PROTOCOL_VERSION,
             watchdog_ms: self.cfg.watchdog_ms,
             p0_mbar: p0,
             p_max_mbar: protocol::bar_to_mbar_u16(self.cfg.p_max_bar).unwrap_or(0),
-        });
-        // docs/device-protocol.md §6.2: one 0x00 (closes whatever the bridge had half
-        // received), HELLO, up to 100 ms for HELLO_ACK, three tries.
-        self.resync = true;
-        for _ in 0..3 {
-            self.send(hello).map_err(ConnectError::Device)?;
-            let t0 = now_ns();
-            while now_ns() - t0 < 100_000_000 {
-                match self.poll() {
-                    Err(e) => {
-                        self.port = None;
-                        return Err(ConnectError::Device(e));
-                    }
-                    Ok(true) => return Ok(()),
-                    Ok(false) => std::thread::sleep(Duration::from_millis(1)),
-                }
-            }
+        })
+    }
+
+    /// Let go of the port: the link is down. The connector thread drops it: whichever of the
+    /// port and its reader lets go last frees the ring (64 KiB), and that is usually the
+    /// reader, but not always.
+    fn drop_port(&mut self) {
+        if let Some(port) = self.port.take() {
+            self.connector.retire(port);
+            self.link = Link::Down { opening: false };
         }
-        self.port = None;
-        Err(ConnectError::NoAnswer)
     }
 
     /// Send one frame, without waiting: a full buffer toward the bridge is a timeout.
@@ -369,7 +557,7 @@ impl SerialDevice {
                 Err(DeviceError::Timeout)
             }
             Err(_) => {
-                self.port = None;
+                self.drop_port();
                 Err(DeviceError::Disconnected)
             }
         }
@@ -403,7 +591,7 @@ impl SerialDevice {
             }
         };
         if failed {
-            self.port = None;
+            self.drop_port();
             return Err(DeviceError::Disconnected);
         }
         Ok(acked)
@@ -443,11 +631,11 @@ impl SerialDevice {
             }
             Message::HelloAck(a) => {
                 if let Err(why) = a.check(self.cfg.watchdog_ms) {
-                    self.port = None;
+                    self.drop_port();
                     return Err(DeviceError::Protocol(why));
                 }
                 if *self.device_id.get_or_insert(a.device_id) != a.device_id {
-                    self.port = None;
+                    self.drop_port();
                     return Err(DeviceError::Protocol(
                         "a different bridge answered after the reconnection",
                     ));
@@ -477,33 +665,55 @@ impl SerialDevice {
         Ok(Duration::from_nanos(now_ns() - t0))
     }
 
-    /// While the link is down: try to reopen it now and then. A bridge that answers and is
+    /// While the link is not up: one step toward it per call, never waiting. Ask the connector
+    /// for a port at most every `reconnect_ms`, take the port once it is open, then one step of
+    /// the handshake. `Disconnected` until HELLO_ACK is in; a bridge that answers and is
     /// refused (protocol error, a different robot) fails with that reason.
     fn reconnect(&mut self) -> Result<(), DeviceError> {
-        let now = now_ns();
-        if now < self.next_reconnect_ns {
-            return Err(DeviceError::Disconnected);
+        if let Link::Down { opening } = self.link {
+            if !opening {
+                let now = now_ns();
+                if now >= self.next_reconnect_ns {
+                    self.next_reconnect_ns = now + self.cfg.reconnect_ms * 1_000_000;
+                    self.connector.request_open();
+                    self.link = Link::Down { opening: true };
+                }
+                return Err(DeviceError::Disconnected);
+            }
+            match self.connector.opened.pop() {
+                Ok(Some(port)) => self.begin_handshake(port),
+                Ok(None) => {
+                    // It would not open: the next attempt once `reconnect_ms` has passed.
+                    self.link = Link::Down { opening: false };
+                    return Err(DeviceError::Disconnected);
+                }
+                Err(_) => return Err(DeviceError::Disconnected), // still opening
+            }
         }
-        self.next_reconnect_ns = now + self.cfg.reconnect_ms * 1_000_000;
-        match self.connect() {
-            Ok(()) => {
+        match self.handshake() {
+            Ok(true) => {
                 self.counters.reconnects += 1;
                 Ok(())
             }
-            Err(e) => {
-                self.port = None;
-                match e {
-                    ConnectError::Device(e @ DeviceError::Protocol(_)) => Err(e),
-                    _ => Err(DeviceError::Disconnected),
-                }
-            }
+            Ok(false) => Err(DeviceError::Disconnected),
+            Err(ConnectError::Device(e @ DeviceError::Protocol(_))) => Err(e),
+            Err(_) => Err(DeviceError::Disconnected),
         }
+    }
+
+    /// Send a command frame, only on a link that is up: during the handshake a VENT or an ARM
+    /// would reach a bridge that the HELLO is about to configure (and a HELLO vents, §6.1).
+    fn command(&mut self, message: Message) -> Result<(), DeviceError> {
+        if self.link != Link::Up {
+            return Err(DeviceError::Disconnected);
+        }
+        self.send(message)
     }
 }
 
 impl Device for SerialDevice {
     fn read(&mut self) -> Result<DeviceMeasurement, DeviceError> {
-        if self.port.is_none() {
+        if self.link != Link::Up {
             self.reconnect()?;
         }
         self.poll()?;
@@ -519,20 +729,20 @@ impl Device for SerialDevice {
             if self.last.status.vented {
                 return Ok(());
             }
-            return self.send(Message::Vent);
+            return self.command(Message::Vent);
         }
         let c = CommandDp::from_bar(dp_bar).ok_or(DeviceError::Protocol("non-finite command"))?;
-        self.send(Message::CommandDp(c))
+        self.command(Message::CommandDp(c))
     }
 
     fn safe_state(&mut self) -> Result<(), DeviceError> {
         self.venting = true;
-        self.send(Message::Vent)
+        self.command(Message::Vent)
     }
 
     fn arm(&mut self) -> Result<(), DeviceError> {
         self.venting = false;
-        self.send(Message::Arm)
+        self.command(Message::Arm)
     }
 
     fn counters(&self) -> LinkCounters {
