@@ -3,6 +3,9 @@
 //! kept short), and the emulator injects faults on request.
 
 use crate::app::{App, spawn_app, spawn_with_clock};
+use carpal_control::plant::PlantParams;
+use carpal_server::device::serial::{Link, SerialConfig, SerialDevice};
+use carpal_server::device::{Device, DeviceError, DeviceMeasurement};
 use serde_json::Value;
 use std::io::{BufRead, BufReader, Write};
 use std::path::PathBuf;
@@ -251,4 +254,149 @@ fn the_emulators_watchdog_vents_when_the_server_dies() {
     wait_samples(&app, &t, id, 1000);
     app.signal_and_wait(libc::SIGKILL);
     dev.expect_line("watchdog: vented");
+}
+
+// The device itself, driven from the test's thread as the control thread drives it: one
+// period every millisecond or so, each checked for allocations. These follow the link's states
+// (`SerialDevice::link`) and counters, not the clock.
+
+/// A device config for `dev`'s port, reconnecting every 100 ms to keep the tests short.
+fn serial_config(dev: &Devsim) -> SerialConfig {
+    let plant = PlantParams::nominal();
+    let mut cfg = SerialConfig::new(
+        dev.port.to_str().unwrap(),
+        plant.p0_bar(),
+        plant.valve.p_max_bar,
+    );
+    cfg.reconnect_ms = 100;
+    cfg
+}
+
+/// One control period: read; then, as the idle control thread does, the safe state on an error
+/// or a (vented) write otherwise. Neither allocates nor frees memory on this thread.
+fn period(d: &mut SerialDevice) -> Result<DeviceMeasurement, DeviceError> {
+    let link = d.link();
+    let (r, n) = crate::allocations_during(|| {
+        let r = d.read();
+        let _ = match r {
+            Ok(_) => d.write(&[0.0; 3]),
+            Err(_) => d.safe_state(),
+        };
+        r
+    });
+    assert_eq!(n, 0, "a period from {link:?} allocated or freed");
+    std::thread::sleep(Duration::from_millis(1));
+    r
+}
+
+/// Run periods until `done` holds (at most 20 000 of them, 20 s and more: only so that a broken
+/// link fails the test instead of hanging it); the result of the last one.
+fn run_until(
+    d: &mut SerialDevice,
+    what: &str,
+    mut done: impl FnMut(&SerialDevice, &Result<DeviceMeasurement, DeviceError>) -> bool,
+) -> Result<DeviceMeasurement, DeviceError> {
+    for _ in 0..20_000 {
+        let r = period(d);
+        if done(d, &r) {
+            return r;
+        }
+    }
+    panic!(
+        "never {what}: link {:?}, counters {:?}",
+        d.link(),
+        d.counters()
+    );
+}
+
+/// Open the device on `dev` and run until measurements flow, then take the port away.
+fn open_then_disappear(dev: &mut Devsim) -> SerialDevice {
+    // Sanity: the counter sees an allocation and its free at all.
+    let (_, n) = crate::allocations_during(|| drop(std::hint::black_box(vec![1u8; 64])));
+    assert_eq!(n, 2);
+    let mut d = SerialDevice::open(serial_config(dev)).expect("the device opens");
+    run_until(&mut d, "measured", |_, r| r.is_ok()).unwrap();
+    dev.fault("disappear");
+    let r = run_until(&mut d, "noticed the port was gone", |_, r| r.is_err());
+    assert_eq!(r, Err(DeviceError::Disconnected));
+    d
+}
+
+#[test]
+fn while_the_bridge_is_gone_each_period_returns_without_waiting_for_the_handshake() {
+    let _one = one_at_a_time();
+    let mut dev = Devsim::start();
+    let mut d = open_then_disappear(&mut dev);
+    // The port comes back, but the bridge does not answer: the handshake's three HELLOs, 100 ms
+    // apart, go out over many periods, and each period returns `Disconnected` meanwhile. (When
+    // the handshake ran inside one call, no call could return between two HELLOs.)
+    dev.fault("silence");
+    dev.fault("reappear");
+    let mut hellos_seen = [false; 4];
+    let r = run_until(&mut d, "gave up the handshake", |d, r| {
+        assert_eq!(*r, Err(DeviceError::Disconnected));
+        match d.link() {
+            Link::Hello { sent, .. } => hellos_seen[usize::from(sent)] = true,
+            Link::Down { .. } => return hellos_seen[3],
+            Link::Up => panic!("a silent bridge cannot complete the handshake"),
+        }
+        false
+    });
+    assert_eq!(r, Err(DeviceError::Disconnected));
+    assert_eq!(
+        hellos_seen,
+        [false, true, true, true],
+        "seen between periods"
+    );
+    assert_eq!(d.counters().reconnects, 0);
+    // The bridge answers again: the next attempt gets through.
+    dev.fault("resume");
+    run_until(&mut d, "reconnected", |_, r| r.is_ok()).unwrap();
+    assert_eq!(d.counters().reconnects, 1);
+}
+
+#[test]
+fn after_the_bridge_comes_back_the_device_reconnects_and_measurements_flow_again() {
+    let _one = one_at_a_time();
+    let mut dev = Devsim::start();
+    let mut d = open_then_disappear(&mut dev);
+    assert_eq!(d.counters().reconnects, 0);
+    dev.fault("reappear");
+    let m = run_until(&mut d, "reconnected", |_, r| r.is_ok()).unwrap();
+    assert_eq!(d.link(), Link::Up);
+    assert_eq!(d.counters().reconnects, 1);
+    // New frames and new IMU samples, and commands go out again. (Not every period need be
+    // Ok: an emulator stalled for 90 ms by a loaded machine reads as a timeout.)
+    let frames = d.counters().measurements;
+    let _ = run_until(&mut d, "measured 200 more frames", |d, _| {
+        d.counters().measurements >= frames + 200
+    });
+    run_until(&mut d, "read a new IMU sample", |_, r| {
+        r.is_ok_and(|later| later.seq > m.seq)
+    })
+    .unwrap();
+    assert_eq!(d.arm(), Ok(()));
+    assert_eq!(d.safe_state(), Ok(()));
+    assert_eq!(d.counters().reconnects, 1);
+}
+
+#[test]
+fn a_different_bridge_after_the_reconnection_is_a_protocol_error() {
+    let _one = one_at_a_time();
+    let mut dev = Devsim::start();
+    let mut d = open_then_disappear(&mut dev);
+    dev.fault("device-id 4242");
+    dev.fault("reappear");
+    let refused = Err(DeviceError::Protocol(
+        "a different bridge answered after the reconnection",
+    ));
+    // At the first attempt that reaches it, and at the next: it stays a different robot.
+    for what in ["refused the other bridge", "refused it again"] {
+        let r = run_until(&mut d, what, |_, r| {
+            r.is_err() && *r != Err(DeviceError::Disconnected)
+        });
+        assert_eq!(r, refused);
+        assert_eq!(d.link(), Link::Down { opening: false });
+        assert_eq!(d.counters().reconnects, 0);
+    }
 }
