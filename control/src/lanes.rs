@@ -12,7 +12,7 @@
 //! `__exp_fma`). The result is within 1 ulp of glibc's; about 9 % of the memberships'
 //! arguments land on the neighbouring double (tests below). No printed result of
 //! `carpal compare` changed. (RBFNN-SMC's 11 memberships per joint stay on libm: through this
-//! function its step measured slower, 275 against 230 ns.)
+//! function its step measured slower, 243 against 216 ns in three alternating runs.)
 
 /// ln 2 split so that n·LN2_HI is exact for |n| < 2²¹ (fdlibm's constants).
 const LN2_HI: f64 = f64::from_bits(0x3FE6_2E42_FEE0_0000);
@@ -40,8 +40,8 @@ const INV_FACT: [f64; 12] = {
 /// exp of every lane; NaN gives NaN, −∞ gives 0, +∞ gives +∞.
 ///
 /// Written stage by stage, each a plain loop over the lanes, so that the loop vectoriser takes
-/// every stage. Written as one loop per lane it stayed scalar in the fat-LTO build, 0.88 against
-/// 0.68 µs per DLFNN-NTSMC step.
+/// every stage. Written as one loop per lane it was slower than libm in the fat-LTO build, 0.88
+/// against 0.68 µs per DLFNN-NTSMC step.
 #[inline(always)]
 pub fn exp_lanes<const N: usize>(x: &[f64; N]) -> [f64; N] {
     let mut xc = [0.0; N];
