@@ -400,3 +400,27 @@ fn a_different_bridge_after_the_reconnection_is_a_protocol_error() {
         assert_eq!(d.counters().reconnects, 0);
     }
 }
+
+#[test]
+fn a_bridge_whose_pressure_ceiling_is_below_the_hosts_is_refused() {
+    let _one = one_at_a_time();
+    let dev = Devsim::start();
+    // The emulator's own ceiling is 6.0 bar: a host that asks for 6.5 hears 6.0 back.
+    let mut cfg = serial_config(&dev);
+    cfg.p_max_bar = 6.5;
+    let Err(why) = SerialDevice::open(cfg) else {
+        panic!("a bridge that would clamp below the host's ceiling was accepted");
+    };
+    assert!(
+        why.contains("pressure ceiling is below the host's"),
+        "{why}"
+    );
+    // The host's ceiling set to the bridge's: accepted. (Another emulator: the refused port is
+    // closed by the device's own threads, a moment after `open` returns.)
+    let dev = Devsim::start();
+    let mut cfg = serial_config(&dev);
+    cfg.p_max_bar = 6.0;
+    if let Err(why) = SerialDevice::open(cfg) {
+        panic!("the matching ceiling was refused: {why}");
+    }
+}

@@ -149,8 +149,9 @@ pub struct HelloAck {
 impl HelloAck {
     /// Whether a v1 host can work with this bridge (docs/device-protocol.md §6.2, 3.): the
     /// version it chose, the periods it announces, and the watchdog time in force against the
-    /// `watchdog_ms` the host asked for. The reason, if not.
-    pub fn check(&self, watchdog_ms: u16) -> Result<(), &'static str> {
+    /// `watchdog_ms` the host asked for, and the pressure ceiling in force against the host's
+    /// `p_max_mbar`. The reason, if not.
+    pub fn check(&self, watchdog_ms: u16, p_max_mbar: u16) -> Result<(), &'static str> {
         if self.version != PROTOCOL_VERSION {
             return Err("no protocol version in common");
         }
@@ -167,6 +168,14 @@ impl HelloAck {
             // The bridge clamped the request: shorter vents the wrist during a stall the host
             // rides through, longer leaves it pressurised after the host is gone.
             return Err("the bridge's watchdog time is not the one the host asked for");
+        }
+        if self.p_max_mbar < p_max_mbar {
+            // The bridge's own ceiling is lower: it would clamp commands the controller
+            // believes it applies. The host's ceiling must be set to the bridge's.
+            return Err("the bridge's pressure ceiling is below the host's");
+        }
+        if self.p_max_mbar > p_max_mbar {
+            return Err("the bridge's pressure ceiling is above the one the host asked for");
         }
         Ok(())
     }
@@ -913,14 +922,14 @@ mod tests {
 
     #[test]
     fn hello_ack_is_checked_against_what_the_host_needs() {
-        assert_eq!(good_ack().check(150), Ok(()));
+        assert_eq!(good_ack().check(150, 6000), Ok(()));
         // A faster bridge is fine; a slower one or none is not.
         let faster = HelloAck {
             sample_period_us: 500,
             imu_period_us: 500,
             ..good_ack()
         };
-        assert_eq!(faster.check(150), Ok(()));
+        assert_eq!(faster.check(150, 6000), Ok(()));
         for (ack, why) in [
             (
                 HelloAck {
@@ -978,8 +987,22 @@ mod tests {
                 },
                 "watchdog",
             ),
+            (
+                HelloAck {
+                    p_max_mbar: 5500,
+                    ..good_ack()
+                },
+                "ceiling is below",
+            ),
+            (
+                HelloAck {
+                    p_max_mbar: 6500,
+                    ..good_ack()
+                },
+                "ceiling is above",
+            ),
         ] {
-            let e = ack.check(150).unwrap_err();
+            let e = ack.check(150, 6000).unwrap_err();
             assert!(e.contains(why), "{ack:?}: {e}");
         }
     }

@@ -515,8 +515,13 @@ impl SerialDevice {
             version_max: PROTOCOL_VERSION,
             watchdog_ms: self.cfg.watchdog_ms,
             p0_mbar: p0,
-            p_max_mbar: protocol::bar_to_mbar_u16(self.cfg.p_max_bar).unwrap_or(0),
+            p_max_mbar: self.p_max_mbar(),
         })
+    }
+
+    /// The pressure ceiling HELLO asks for, which HELLO_ACK must confirm (mbar).
+    fn p_max_mbar(&self) -> u16 {
+        protocol::bar_to_mbar_u16(self.cfg.p_max_bar).unwrap_or(0)
     }
 
     /// Let go of the port: the link is down. The connector thread drops it: whichever of the
@@ -630,7 +635,7 @@ impl SerialDevice {
                 Ok(false)
             }
             Message::HelloAck(a) => {
-                if let Err(why) = a.check(self.cfg.watchdog_ms) {
+                if let Err(why) = a.check(self.cfg.watchdog_ms, self.p_max_mbar()) {
                     self.drop_port();
                     return Err(DeviceError::Protocol(why));
                 }
