@@ -11,6 +11,7 @@ pub mod live;
 pub mod patients;
 pub mod permissions;
 pub mod sessions;
+pub mod users;
 pub mod web;
 
 use crate::session::Robot;
@@ -88,7 +89,7 @@ pub fn api() -> (Router<AppState>, utoipa::openapi::OpenApi) {
         .routes(routes!(auth::login))
         .routes(routes!(auth::logout))
         .routes(routes!(auth::me))
-        .routes(routes!(auth::create_user, auth::list_users))
+        .routes(routes!(users::create_user, users::list_users))
         .routes(routes!(audit::audit))
         .routes(routes!(patients::create, patients::list))
         .routes(routes!(patients::get, patients::patch, patients::delete))
