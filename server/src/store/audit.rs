@@ -1,4 +1,5 @@
-//! The audit log: who logged in, started, stopped, e-stopped, reset, exported or created what.
+//! The audit log: who logged in, started, stopped, e-stopped, reset, exported, or created,
+//! changed or removed which user.
 
 use super::{Error, Store, now};
 
@@ -12,7 +13,7 @@ pub struct AuditEntry {
     /// Who (none for the server itself).
     pub user_id: Option<i64>,
     /// What: `login`, `login-failed`, `logout`, `start`, `stop`, `estop`, `reset`, `export`,
-    /// `create-user`, `shutdown-stop`.
+    /// `create-user`, `change-role`, `reset-password`, `remove-user`, `shutdown-stop`.
     pub action: String,
     /// On what (`session:7`, `user:alice`).
     pub target: Option<String>,
