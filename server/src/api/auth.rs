@@ -117,12 +117,13 @@ pub async fn user_for_token(state: &AppState, token: &str) -> ApiResult<CurrentU
     let user = match state.tokens.get(&h) {
         Some(user) => user,
         None => {
+            let generation = state.tokens.generation();
             let (user, expires_at) = state
                 .store
                 .user_by_token(&h)
                 .await?
                 .ok_or(ApiError::Unauthenticated)?;
-            state.tokens.put(&h, &user, expires_at);
+            state.tokens.put(&h, &user, expires_at, generation);
             user
         }
     };
@@ -133,37 +134,64 @@ pub async fn user_for_token(state: &AppState, token: &str) -> ApiResult<CurrentU
 }
 
 /// Valid tokens seen recently, so that a request (an e-stop under load, above all) need not
-/// wait for a database connection to be authenticated. Entries expire with their token and go
-/// at logout; users cannot change role, so an entry never goes stale otherwise.
+/// wait for a database connection to be authenticated. Entries expire with their token, go at
+/// logout, and go with every token of a user whose role or password changes or who is removed
+/// ([`TokenCache::forget_user`], after the database has revoked them).
 #[derive(Default)]
 pub struct TokenCache {
-    entries: Mutex<HashMap<String, (User, String)>>,
+    entries: Mutex<Entries>,
+}
+
+#[derive(Default)]
+struct Entries {
+    by_hash: HashMap<String, (User, String)>,
+    /// Counts [`TokenCache::forget_user`] calls: a lookup that read the database before one
+    /// must not put what it read back.
+    generation: u64,
 }
 
 impl TokenCache {
     /// Bound on the entries kept (a full cache is emptied: the database stays the truth).
     const MAX: usize = 10_000;
 
+    fn lock(&self) -> std::sync::MutexGuard<'_, Entries> {
+        self.entries.lock().unwrap_or_else(|p| p.into_inner())
+    }
+
     fn get(&self, hash: &str) -> Option<User> {
-        let m = self.entries.lock().unwrap_or_else(|p| p.into_inner());
-        m.get(hash)
+        self.lock()
+            .by_hash
+            .get(hash)
             .filter(|(_, expires_at)| *expires_at > crate::store::now())
             .map(|(u, _)| u.clone())
     }
 
-    fn put(&self, hash: &str, user: &User, expires_at: String) {
-        let mut m = self.entries.lock().unwrap_or_else(|p| p.into_inner());
-        if m.len() >= Self::MAX {
-            m.clear();
+    fn generation(&self) -> u64 {
+        self.lock().generation
+    }
+
+    /// Keep `user` for `hash`, unless a user was forgotten since `generation` was read.
+    fn put(&self, hash: &str, user: &User, expires_at: String, generation: u64) {
+        let mut m = self.lock();
+        if m.generation != generation {
+            return;
         }
-        m.insert(hash.to_owned(), (user.clone(), expires_at));
+        if m.by_hash.len() >= Self::MAX {
+            m.by_hash.clear();
+        }
+        m.by_hash
+            .insert(hash.to_owned(), (user.clone(), expires_at));
     }
 
     fn remove(&self, hash: &str) {
-        self.entries
-            .lock()
-            .unwrap_or_else(|p| p.into_inner())
-            .remove(hash);
+        self.lock().by_hash.remove(hash);
+    }
+
+    /// Drop every entry of user `id` (their tokens were revoked).
+    pub fn forget_user(&self, id: i64) {
+        let mut m = self.lock();
+        m.by_hash.retain(|_, (u, _)| u.id != id);
+        m.generation += 1;
     }
 }
 

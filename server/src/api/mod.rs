@@ -90,6 +90,7 @@ pub fn api() -> (Router<AppState>, utoipa::openapi::OpenApi) {
         .routes(routes!(auth::logout))
         .routes(routes!(auth::me))
         .routes(routes!(users::create_user, users::list_users))
+        .routes(routes!(users::change_user, users::remove_user))
         .routes(routes!(audit::audit))
         .routes(routes!(patients::create, patients::list))
         .routes(routes!(patients::get, patients::patch, patients::delete))

@@ -84,6 +84,10 @@ permissions! {
     CreateUsers: [] "create users";
     /// List users.
     ListUsers: [] "list users";
+    /// Change a user's role or password.
+    ChangeUsers: [] "change users";
+    /// Remove users.
+    RemoveUsers: [] "remove users";
     /// Read the audit log.
     ReadAudit: [] "read the audit log";
 }

@@ -1,16 +1,49 @@
 //! User management (admin): list, create, change the role or password of, and remove users.
 
 use super::AppState;
-use super::auth::hash_password;
+use super::auth::{CurrentUser, hash_password};
 use super::error::{ApiError, ApiJson, ApiResult};
-use super::permissions::{Allowed, CreateUsers, ListUsers};
+use super::error::{Id, Problem};
+use super::permissions::{Allowed, ChangeUsers, CreateUsers, ListUsers, RemoveUsers};
 use crate::model::Role;
-use crate::store::users::User;
+use crate::store::users::{ChangeError, User};
 use axum::Json;
 use axum::extract::State;
 use axum::http::StatusCode;
 use serde::Deserialize;
 use utoipa::ToSchema;
+
+fn check_password(password: &str) -> ApiResult<()> {
+    if password.chars().count() < 8 {
+        return Err(ApiError::Invalid(
+            "password must have at least 8 characters".into(),
+        ));
+    }
+    Ok(())
+}
+
+/// The argon2id hash of `password`, computed off the async threads.
+async fn hash(password: String) -> ApiResult<String> {
+    tokio::task::spawn_blocking(move || hash_password(&password))
+        .await
+        .map_err(|e| ApiError::Internal(e.to_string()))?
+        .map_err(ApiError::Internal)
+}
+
+/// Log what the admin `me` did to `user`.
+async fn audit(
+    state: &AppState,
+    me: &CurrentUser,
+    action: &str,
+    user: &User,
+    detail: Option<&str>,
+) -> ApiResult<()> {
+    let target = format!("user:{}", user.username);
+    Ok(state
+        .store
+        .audit(Some(me.user.id), action, Some(&target), detail)
+        .await?)
+}
 
 /// A user to create.
 #[derive(Deserialize, ToSchema)]
@@ -26,8 +59,8 @@ pub struct NewUser {
 
 /// Create a user (admin).
 #[utoipa::path(post, path = "/users", tag = "auth", request_body = NewUser,
-    responses((status = 201, body = User), (status = 403, body = super::error::Problem),
-              (status = 409, body = super::error::Problem), (status = 422, body = super::error::Problem)))]
+    responses((status = 201, body = User), (status = 403, body = Problem),
+              (status = 409, body = Problem), (status = 422, body = Problem)))]
 pub async fn create_user(
     State(state): State<AppState>,
     me: Allowed<CreateUsers>,
@@ -44,16 +77,8 @@ pub async fn create_user(
             "username must be 1-64 letters, digits, '.', '_' or '-'".into(),
         ));
     }
-    if body.password.chars().count() < 8 {
-        return Err(ApiError::Invalid(
-            "password must have at least 8 characters".into(),
-        ));
-    }
-    let pw = body.password;
-    let hash = tokio::task::spawn_blocking(move || hash_password(&pw))
-        .await
-        .map_err(|e| ApiError::Internal(e.to_string()))?
-        .map_err(ApiError::Internal)?;
+    check_password(&body.password)?;
+    let hash = hash(body.password).await?;
     let user = match state
         .store
         .create_user(&body.username, &hash, body.role)
@@ -61,32 +86,141 @@ pub async fn create_user(
     {
         Ok(u) => u,
         Err(e) if crate::store::is_unique_violation(&e) => {
+            let removed = if state.store.username_removed(&body.username).await? {
+                " by a removed user (names are not reused, so the audit log stays unambiguous)"
+            } else {
+                ""
+            };
             return Err(ApiError::Conflict(format!(
-                "the username {:?} is taken",
+                "the username {:?} is taken{removed}",
                 body.username
             )));
         }
         Err(e) => return Err(e.into()),
     };
-    let target = format!("user:{}", user.username);
-    state
-        .store
-        .audit(
-            Some(me.user.id),
-            "create-user",
-            Some(&target),
-            Some(user.role.as_str()),
-        )
-        .await?;
+    audit(&state, &me, "create-user", &user, Some(user.role.as_str())).await?;
     Ok((StatusCode::CREATED, Json(user)))
 }
 
 /// Every user (admin).
 #[utoipa::path(get, path = "/users", tag = "auth",
-    responses((status = 200, body = Vec<User>), (status = 403, body = super::error::Problem)))]
+    responses((status = 200, body = Vec<User>), (status = 403, body = Problem)))]
 pub async fn list_users(
     State(state): State<AppState>,
     _me: Allowed<ListUsers>,
 ) -> ApiResult<Json<Vec<User>>> {
     Ok(Json(state.store.users().await?))
+}
+
+/// Changes to a user; at least one field. Either change signs the user out everywhere.
+#[derive(Deserialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct UserPatch {
+    /// New role.
+    #[schema(value_type = Option<Role>)]
+    pub role: Option<String>,
+    /// New password: at least 8 characters.
+    pub password: Option<String>,
+}
+
+fn not_found(id: i64) -> ApiError {
+    ApiError::NotFound(format!("no user {id}"))
+}
+
+fn last_admin(user: &User) -> ApiError {
+    ApiError::Conflict(format!(
+        "{} is the last admin; make another user admin first",
+        user.username
+    ))
+}
+
+/// The active user `id`, or 404.
+async fn find(state: &AppState, id: i64) -> ApiResult<User> {
+    state.store.user(id).await?.ok_or_else(|| not_found(id))
+}
+
+/// Change a user's role and/or password (admin). Every token the user holds is revoked, so an
+/// open browser of theirs is signed out.
+#[utoipa::path(patch, path = "/users/{id}", params(("id" = i64, Path, description = "The id")), tag = "auth", request_body = UserPatch,
+    responses((status = 200, body = User), (status = 403, body = Problem), (status = 404, body = Problem),
+              (status = 409, body = Problem), (status = 422, body = Problem)))]
+pub async fn change_user(
+    State(state): State<AppState>,
+    me: Allowed<ChangeUsers>,
+    Id(id): Id,
+    ApiJson(body): ApiJson<UserPatch>,
+) -> ApiResult<Json<User>> {
+    if body.role.is_none() && body.password.is_none() {
+        return Err(ApiError::Invalid(
+            "give a new role, a new password, or both".into(),
+        ));
+    }
+    let role = match body.role.as_deref() {
+        None => None,
+        Some(r) => Some(Role::parse(r).ok_or_else(|| {
+            ApiError::Invalid(format!(
+                "role must be admin, therapist, scheduler or researcher, not {r:?}"
+            ))
+        })?),
+    };
+    if let Some(pw) = &body.password {
+        check_password(pw)?;
+    }
+    let user = find(&state, id).await?;
+    // Asking for the role they have is no change.
+    let role = role.filter(|&r| r != user.role);
+    if role.is_some() && id == me.user.id {
+        return Err(ApiError::Conflict(
+            "you cannot change your own role; another admin can".into(),
+        ));
+    }
+    if role.is_none() && body.password.is_none() {
+        return Ok(Json(user));
+    }
+    let hash = match body.password {
+        Some(pw) => Some(hash(pw).await?),
+        None => None,
+    };
+    let changed = match state.store.change_user(id, role, hash.as_deref()).await {
+        Ok(u) => u,
+        Err(ChangeError::NotFound) => return Err(not_found(id)),
+        Err(ChangeError::LastAdmin) => return Err(last_admin(&user)),
+        Err(ChangeError::Store(e)) => return Err(e.into()),
+    };
+    state.tokens.forget_user(id);
+    if let Some(r) = role {
+        let detail = format!("{} -> {}", user.role.as_str(), r.as_str());
+        audit(&state, &me, "change-role", &changed, Some(&detail)).await?;
+    }
+    if hash.is_some() {
+        audit(&state, &me, "reset-password", &changed, None).await?;
+    }
+    Ok(Json(changed))
+}
+
+/// Remove a user (admin). The row is kept, marked removed, for the audit log and the sessions
+/// that refer to it; the user is no longer listed, cannot sign in, and their tokens are revoked.
+#[utoipa::path(delete, path = "/users/{id}", params(("id" = i64, Path, description = "The id")), tag = "auth",
+    responses((status = 204), (status = 403, body = Problem), (status = 404, body = Problem),
+              (status = 409, body = Problem)))]
+pub async fn remove_user(
+    State(state): State<AppState>,
+    me: Allowed<RemoveUsers>,
+    Id(id): Id,
+) -> ApiResult<StatusCode> {
+    let user = find(&state, id).await?;
+    if id == me.user.id {
+        return Err(ApiError::Conflict(
+            "you cannot remove yourself; another admin can".into(),
+        ));
+    }
+    match state.store.remove_user(id).await {
+        Ok(_) => {}
+        Err(ChangeError::NotFound) => return Err(not_found(id)),
+        Err(ChangeError::LastAdmin) => return Err(last_admin(&user)),
+        Err(ChangeError::Store(e)) => return Err(e.into()),
+    }
+    state.tokens.forget_user(id);
+    audit(&state, &me, "remove-user", &user, Some(user.role.as_str())).await?;
+    Ok(StatusCode::NO_CONTENT)
 }
