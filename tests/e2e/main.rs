@@ -6,4 +6,5 @@ mod auth;
 mod durability;
 mod lab;
 mod sessions;
+mod users;
 mod validation;
