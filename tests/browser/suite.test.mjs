@@ -274,6 +274,62 @@ test('the dashboard', { timeout: 300000 }, async (t0) => {
     assert.equal((await admin.call('GET', `/patients/${patientId}`)).status, 200);
   });
 
+  await t.test('an admin changes a role, resets a password and removes a user on the Users page; the API agrees', async () => {
+    assert.equal((await admin.call('POST', '/users', { username: 'ulla', password: 'therapist-pw-1', role: 'therapist' })).status, 201);
+    const ulla = await apiClient(server.base, 'ulla', 'therapist-pw-1');
+    const listed = async (name) => (await admin.call('GET', '/users')).json.find((u) => u.username === name);
+    const loginStatus = async (username, password) => (await fetch(`${server.base}/api/v1/auth/login`, {
+      method: 'POST', headers: { 'content-type': 'application/json' }, body: JSON.stringify({ username, password }) })).status;
+    const toastSays = (re) => page.waitForFunction((src) => new RegExp(src).test(document.getElementById('toast')?.textContent || ''), re.source);
+    // After each change the page lists the users again; a full load before that answer came
+    // would cut the request off, so wait for it.
+    const relisted = () => page.waitForResponse((r) => r.url().endsWith('/api/v1/users') && r.request().method() === 'GET');
+    const row = '#users tr[data-user="ulla"]';
+    await open('/users');
+    await page.waitForSelector(row);
+    assert.equal(await page.locator('#users tr[data-user="admin"] select').count(), 0, 'no role select for yourself');
+    assert.equal(await page.locator('#users tr[data-user="admin"] button.remove-user').count(), 0, 'no Remove for yourself');
+
+    let again = relisted();
+    await page.selectOption(`${row} select.user-role`, 'researcher');
+    await toastSays(/ulla is now researcher/);
+    await again;
+    assert.equal((await listed('ulla')).role, 'researcher');
+    assert.equal((await ulla.call('GET', '/me')).status, 401, 'her open session ended');
+    await open('/users');
+    assert.equal(await page.inputValue(`${row} select.user-role`), 'researcher');
+
+    await page.click(`${row} button.reset-password`);
+    await page.fill(`${row} input.new-password`, 'short');
+    await page.click(`${row} button.save-password`);
+    assert.equal(await page.textContent('#users-problem'), 'password must have at least 8 characters');
+    await page.fill(`${row} input.new-password`, 'researcher-pw-9');
+    again = relisted();
+    await page.click(`${row} button.save-password`);
+    await toastSays(/New password for ulla/);
+    await again;
+    assert.equal(await loginStatus('ulla', 'therapist-pw-1'), 401, 'the old password is refused');
+    assert.equal(await loginStatus('ulla', 'researcher-pw-9'), 200, 'the new one works');
+    await shot('10b-users-manage');
+
+    await open('/users');
+    again = relisted();
+    await page.click(`${row} button.remove-user`);
+    await again;
+    await page.waitForSelector(row, { state: 'detached' });
+    assert.equal(await listed('ulla'), undefined, 'no longer listed');
+    assert.equal(await loginStatus('ulla', 'researcher-pw-9'), 401, 'cannot sign in');
+
+    // Removed behind the page's back: the server's refusal is shown as is.
+    const vic = (await admin.call('POST', '/users', { username: 'vic', password: 'vic-password', role: 'scheduler' })).json;
+    await open('/users');
+    await page.waitForSelector('#users tr[data-user="vic"]');
+    assert.equal((await admin.call('DELETE', `/users/${vic.id}`)).status, 204);
+    await page.click('#users tr[data-user="vic"] button.remove-user');
+    await page.waitForSelector('#users-problem:not([hidden])');
+    assert.equal(await page.textContent('#users-problem'), `no user ${vic.id}`);
+  });
+
   await t.test('a scheduler is offered no start control, and reschedules', async () => {
     const next = (await admin.call('POST', '/sessions', { patient_id: patientId, trajectory: 'hold', controller: 'pid', duration_s: 30,
       bounds: { target: 'error', theta_max_deg: { FE: 5, AA: 5, PS: 5 }, theta_v_max_deg_s: { FE: 10, AA: 10, PS: 10 } } })).json;
