@@ -68,7 +68,7 @@ fn snapshot(app: &App, admin: &str) -> Value {
 }
 
 /// A request authenticated by the `carpal_session` cookie alone.
-fn with_cookie(app: &App, method: &str, path: &str, cookie: &str) -> crate::app::Reply {
+pub fn with_cookie(app: &App, method: &str, path: &str, cookie: &str) -> crate::app::Reply {
     app.request(
         method,
         &format!("/api/v1{path}"),

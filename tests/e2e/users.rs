@@ -3,6 +3,7 @@
 //! every refusal is a 4xx problem that changes nothing.
 
 use crate::app::{ADMIN_PASSWORD, App, example_patient, spawn_app};
+use crate::auth::with_cookie;
 use serde_json::{Value, json};
 
 /// Everything a refused request could have changed: users, the audit log, patients, sessions.
@@ -38,15 +39,6 @@ fn login_with_cookie(app: &App, name: &str, password: &str) -> (String, String) 
     let token = r.expect(200)["token"].as_str().expect("token").to_owned();
     let cookie = r.cookie.expect("Set-Cookie");
     (token, cookie.split(';').next().unwrap().trim().to_owned())
-}
-
-fn with_cookie(app: &App, method: &str, path: &str, cookie: &str) -> crate::app::Reply {
-    app.request(
-        method,
-        &format!("/api/v1{path}"),
-        &[("Cookie", cookie), ("Content-Type", "application/json")],
-        Vec::new(),
-    )
 }
 
 /// The newest audit entry with `action`.
