@@ -16,6 +16,8 @@ fn protected_routes() -> Vec<(&'static str, &'static str, Value)> {
             "/users",
             json!({"username": "mallory", "password": "mallory-password", "role": "admin"}),
         ),
+        ("PATCH", "/users/1", json!({"role": "researcher"})),
+        ("DELETE", "/users/1", null.clone()),
         ("GET", "/patients", null.clone()),
         ("POST", "/patients", example_patient("P-666")),
         ("GET", "/patients/1", null.clone()),
@@ -66,7 +68,7 @@ fn snapshot(app: &App, admin: &str) -> Value {
 }
 
 /// A request authenticated by the `carpal_session` cookie alone.
-fn with_cookie(app: &App, method: &str, path: &str, cookie: &str) -> crate::app::Reply {
+pub fn with_cookie(app: &App, method: &str, path: &str, cookie: &str) -> crate::app::Reply {
     app.request(
         method,
         &format!("/api/v1{path}"),
@@ -578,6 +580,8 @@ fn the_openapi_document_lists_every_route() {
         ("GET", "/me"),
         ("GET", "/users"),
         ("POST", "/users"),
+        ("PATCH", "/users/{id}"),
+        ("DELETE", "/users/{id}"),
         ("GET", "/patients"),
         ("POST", "/patients"),
         ("GET", "/patients/{id}"),

@@ -4,8 +4,6 @@
 
 use super::AppState;
 use super::error::{ApiError, ApiJson, ApiResult};
-use super::permissions::{Allowed, CreateUsers, ListUsers};
-use crate::model::Role;
 use crate::store::users::User;
 use argon2::Argon2;
 use argon2::password_hash::{PasswordHash, PasswordHasher, PasswordVerifier, SaltString};
@@ -119,12 +117,13 @@ pub async fn user_for_token(state: &AppState, token: &str) -> ApiResult<CurrentU
     let user = match state.tokens.get(&h) {
         Some(user) => user,
         None => {
+            let generation = state.tokens.generation();
             let (user, expires_at) = state
                 .store
                 .user_by_token(&h)
                 .await?
                 .ok_or(ApiError::Unauthenticated)?;
-            state.tokens.put(&h, &user, expires_at);
+            state.tokens.put(&h, &user, expires_at, generation);
             user
         }
     };
@@ -135,37 +134,64 @@ pub async fn user_for_token(state: &AppState, token: &str) -> ApiResult<CurrentU
 }
 
 /// Valid tokens seen recently, so that a request (an e-stop under load, above all) need not
-/// wait for a database connection to be authenticated. Entries expire with their token and go
-/// at logout; users cannot change role, so an entry never goes stale otherwise.
+/// wait for a database connection to be authenticated. Entries expire with their token, go at
+/// logout, and go with every token of a user whose role or password changes or who is removed
+/// ([`TokenCache::forget_user`], after the database has revoked them).
 #[derive(Default)]
 pub struct TokenCache {
-    entries: Mutex<HashMap<String, (User, String)>>,
+    entries: Mutex<Entries>,
+}
+
+#[derive(Default)]
+struct Entries {
+    by_hash: HashMap<String, (User, String)>,
+    /// Counts [`TokenCache::forget_user`] calls: a lookup that read the database before one
+    /// must not put what it read back.
+    generation: u64,
 }
 
 impl TokenCache {
     /// Bound on the entries kept (a full cache is emptied: the database stays the truth).
     const MAX: usize = 10_000;
 
+    fn lock(&self) -> std::sync::MutexGuard<'_, Entries> {
+        self.entries.lock().unwrap_or_else(|p| p.into_inner())
+    }
+
     fn get(&self, hash: &str) -> Option<User> {
-        let m = self.entries.lock().unwrap_or_else(|p| p.into_inner());
-        m.get(hash)
+        self.lock()
+            .by_hash
+            .get(hash)
             .filter(|(_, expires_at)| *expires_at > crate::store::now())
             .map(|(u, _)| u.clone())
     }
 
-    fn put(&self, hash: &str, user: &User, expires_at: String) {
-        let mut m = self.entries.lock().unwrap_or_else(|p| p.into_inner());
-        if m.len() >= Self::MAX {
-            m.clear();
+    fn generation(&self) -> u64 {
+        self.lock().generation
+    }
+
+    /// Keep `user` for `hash`, unless a user was forgotten since `generation` was read.
+    fn put(&self, hash: &str, user: &User, expires_at: String, generation: u64) {
+        let mut m = self.lock();
+        if m.generation != generation {
+            return;
         }
-        m.insert(hash.to_owned(), (user.clone(), expires_at));
+        if m.by_hash.len() >= Self::MAX {
+            m.by_hash.clear();
+        }
+        m.by_hash
+            .insert(hash.to_owned(), (user.clone(), expires_at));
     }
 
     fn remove(&self, hash: &str) {
-        self.entries
-            .lock()
-            .unwrap_or_else(|p| p.into_inner())
-            .remove(hash);
+        self.lock().by_hash.remove(hash);
+    }
+
+    /// Drop every entry of user `id` (their tokens were revoked).
+    pub fn forget_user(&self, id: i64) {
+        let mut m = self.lock();
+        m.by_hash.retain(|_, (u, _)| u.id != id);
+        m.generation += 1;
     }
 }
 
@@ -272,83 +298,4 @@ pub async fn logout(State(state): State<AppState>, me: CurrentUser) -> ApiResult
     responses((status = 200, body = User), (status = 401, body = super::error::Problem)))]
 pub async fn me(me: CurrentUser) -> Json<User> {
     Json(me.user)
-}
-
-/// A user to create.
-#[derive(Deserialize, ToSchema)]
-#[serde(deny_unknown_fields)]
-pub struct NewUser {
-    /// Login name: 1-64 letters, digits, `.`, `_` or `-`.
-    pub username: String,
-    /// At least 8 characters.
-    pub password: String,
-    /// Role.
-    pub role: Role,
-}
-
-/// Create a user (admin).
-#[utoipa::path(post, path = "/users", tag = "auth", request_body = NewUser,
-    responses((status = 201, body = User), (status = 403, body = super::error::Problem),
-              (status = 409, body = super::error::Problem), (status = 422, body = super::error::Problem)))]
-pub async fn create_user(
-    State(state): State<AppState>,
-    me: Allowed<CreateUsers>,
-    ApiJson(body): ApiJson<NewUser>,
-) -> ApiResult<(StatusCode, Json<User>)> {
-    let name_ok = !body.username.is_empty()
-        && body.username.len() <= 64
-        && body
-            .username
-            .chars()
-            .all(|c| c.is_ascii_alphanumeric() || ".-_".contains(c));
-    if !name_ok {
-        return Err(ApiError::Invalid(
-            "username must be 1-64 letters, digits, '.', '_' or '-'".into(),
-        ));
-    }
-    if body.password.chars().count() < 8 {
-        return Err(ApiError::Invalid(
-            "password must have at least 8 characters".into(),
-        ));
-    }
-    let pw = body.password;
-    let hash = tokio::task::spawn_blocking(move || hash_password(&pw))
-        .await
-        .map_err(|e| ApiError::Internal(e.to_string()))?
-        .map_err(ApiError::Internal)?;
-    let user = match state
-        .store
-        .create_user(&body.username, &hash, body.role)
-        .await
-    {
-        Ok(u) => u,
-        Err(e) if crate::store::is_unique_violation(&e) => {
-            return Err(ApiError::Conflict(format!(
-                "the username {:?} is taken",
-                body.username
-            )));
-        }
-        Err(e) => return Err(e.into()),
-    };
-    let target = format!("user:{}", user.username);
-    state
-        .store
-        .audit(
-            Some(me.user.id),
-            "create-user",
-            Some(&target),
-            Some(user.role.as_str()),
-        )
-        .await?;
-    Ok((StatusCode::CREATED, Json(user)))
-}
-
-/// Every user (admin).
-#[utoipa::path(get, path = "/users", tag = "auth",
-    responses((status = 200, body = Vec<User>), (status = 403, body = super::error::Problem)))]
-pub async fn list_users(
-    State(state): State<AppState>,
-    _me: Allowed<ListUsers>,
-) -> ApiResult<Json<Vec<User>>> {
-    Ok(Json(state.store.users().await?))
 }
