@@ -215,8 +215,11 @@ fn the_login_cookie_authenticates() {
         example_patient("P-001").to_string().into_bytes(),
     );
     assert_eq!(r.expect(201)["code"], "P-001");
-    // A changed cookie is not.
-    let forged = format!("carpal_session={}0", &token[..63]);
+    // A changed cookie is not. (The last hex digit changed for certain: a fixed "0" would be
+    // the real token one time in 16.)
+    let last = if token.ends_with('0') { '1' } else { '0' };
+    let forged = format!("carpal_session={}{last}", &token[..63]);
+    assert_ne!(forged, pair);
     with_cookie(&app, "GET", "/me", &forged).problem(401);
 }
 
