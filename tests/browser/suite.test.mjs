@@ -405,9 +405,13 @@ test('the dashboard', { timeout: 300000 }, async (t0) => {
 
   await t.test('every API request the page made was authenticated by the session cookie alone', async () => {
     let checked = 0;
+    const unanswered = [];
     for (const r of apiRequests) {
-      const res = await r.response();
       const path = new URL(r.url()).pathname;
+      // A request a navigation cut off may never settle: response() would wait for ever (it
+      // once held this step until the suite's 300 s timeout). Such a one is listed, not waited on.
+      const res = await Promise.race([r.response(), new Promise((ok) => setTimeout(() => ok(undefined), 3000))]);
+      if (res === undefined) { unanswered.push(`${r.method()} ${path}`); continue; }
       // Signing in, and the sign-in checks before it or after a logout, carry no session.
       if (path === '/api/v1/auth/login' || res?.status() === 401) continue;
       const headers = await r.allHeaders();
@@ -416,5 +420,6 @@ test('the dashboard', { timeout: 300000 }, async (t0) => {
       checked++;
     }
     assert.ok(checked > 50, `${checked} requests checked`);
+    assert.ok(unanswered.length <= 3, `requests that never settled: ${unanswered.join(', ')}`);
   });
 });
