@@ -6,42 +6,10 @@ use carpal_control::plant::{Plant, PlantParams};
 use carpal_control::sim::SimConfig;
 use carpal_control::trajectory::Trajectory;
 use carpal_control::{Bounds, Controller};
-use std::alloc::{GlobalAlloc, Layout, System};
-use std::cell::Cell;
-
-struct Counting;
-
-thread_local! {
-    // Per thread, so the test harness's own threads do not count.
-    static ALLOCATIONS: Cell<usize> = const { Cell::new(0) };
+mod common {
+    pub mod counting_alloc;
 }
-
-fn count() {
-    let _ = ALLOCATIONS.try_with(|c| c.set(c.get() + 1));
-}
-
-unsafe impl GlobalAlloc for Counting {
-    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        count();
-        unsafe { System.alloc(layout) }
-    }
-    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
-        unsafe { System.dealloc(ptr, layout) }
-    }
-    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
-        count();
-        unsafe { System.realloc(ptr, layout, new_size) }
-    }
-}
-
-#[global_allocator]
-static GLOBAL: Counting = Counting;
-
-fn allocations_during(f: impl FnOnce()) -> usize {
-    let before = ALLOCATIONS.with(Cell::get);
-    f();
-    ALLOCATIONS.with(Cell::get) - before
-}
+use common::counting_alloc::allocations_during;
 
 #[test]
 fn controller_and_plant_steps_do_not_allocate() {
@@ -52,8 +20,8 @@ fn controller_and_plant_steps_do_not_allocate() {
             let mut c = Gains::preset(kind, preset).build(cfg.loop_setup());
             let mut plant = Plant::new(cfg.plant, 3);
             // Sanity: the counter sees allocations at all.
-            assert!(allocations_during(|| drop(std::hint::black_box(vec![1u8; 64]))) >= 1);
-            let n = allocations_during(|| {
+            assert!(allocations_during(|| drop(std::hint::black_box(vec![1u8; 64]))).1 >= 1);
+            let (_, n) = allocations_during(|| {
                 for k in 0..2000 {
                     let t = k as f64 * 1e-3;
                     let y = plant.measure();
