@@ -25,7 +25,7 @@ import threading
 import time
 import queue
 
-from measure_common import CARPAL, Server  # beside this script
+from measure_common import CARPAL, Server, report  # beside this script
 
 
 def load():
@@ -195,11 +195,7 @@ def main():
                 j: m[j]["rmse_deg"] - s[j]["rmse_deg"] for j in ("FE", "AA")}
     if not a.skip_bench:
         r["bench_serial"] = bench_serial(a.bench_seconds)
-    text = json.dumps(r, indent=2)
-    print(text)
-    if a.out:
-        with open(a.out, "w") as f:
-            f.write(text + "\n")
+    report(r, a.out)
 
 
 if __name__ == "__main__":

@@ -32,7 +32,7 @@ import http.client
 import urllib.parse
 import urllib.request
 
-from measure_common import CARPAL, ROOT, Server  # beside this script
+from measure_common import CARPAL, ROOT, Server, report  # beside this script
 
 
 def sh(*args, **kw):
@@ -168,11 +168,7 @@ def main():
     lt.join()
     srv.stop()
     shutil.rmtree(d, ignore_errors=True)
-    text = json.dumps(res, indent=2)
-    print(text)
-    if a.out:
-        with open(a.out, "w") as f:
-            f.write(text + "\n")
+    report(res, a.out)
 
 
 if __name__ == "__main__":
