@@ -2,17 +2,23 @@
 //!
 //! Layout:
 //! - [`cli`]: the command line (clap) and the offline subcommands `simulate`, `compare`,
-//!   `tune` and `gains`.
-//! - [`device`]: the `Device` trait the control thread drives, and the simulated robot.
+//!   `tune`, `gains`, `bench` and `devsim`.
+//! - [`serve`]: `carpal serve`, the session server: opens the database, starts the control
+//!   thread, the recorder and the HTTP server, and stops them in order.
+//! - [`rt`]: the control thread (absolute 1 ms deadlines, SCHED_FIFO when permitted, the safety
+//!   supervisor, latency histograms) and `carpal bench rt`.
+//! - [`device`]: the `Device` trait the control thread drives; the simulated robot; the serial
+//!   device, its wire protocol and the emulator behind `carpal devsim`.
+//! - [`session`]: the async side's handle on the control thread (`Robot`), the recorder that
+//!   stores and streams samples, and the planning of a session from its record.
+//! - [`api`]: the REST API under `/api/v1`, the live WebSocket, authentication and roles, the
+//!   dashboard's static files.
+//! - [`store`]: every SQL statement (sqlx, SQLite).
+//! - [`model`]: the domain types the API accepts and the store keeps.
 //! - [`experiment`]: building an experiment (plant, trajectory, bounds, gains) from arguments,
 //!   and its JSON report.
 //! - [`report`]: what a run writes: the full-rate CSV trace, the SVG figures and the
 //!   paper-shaped table.
-//! - [`rt`]: the real-time loop (absolute deadlines, SCHED_FIFO when permitted, latency
-//!   histograms) and `carpal bench rt`.
-//!
-//! The session server (`carpal serve`: control thread, REST/WebSocket API, storage) builds on
-//! these in later work.
 
 pub mod api;
 pub mod cli;
