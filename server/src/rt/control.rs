@@ -20,7 +20,7 @@ use carpal_control::trajectory::{Disturbance, Trajectory};
 use carpal_control::{Controller, JOINTS, PerJoint};
 use rtrb::{Consumer, Producer, RingBuffer};
 use std::sync::Arc;
-use std::sync::atomic::{AtomicBool, AtomicI64, AtomicU8, AtomicU64, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicI64, AtomicU8, AtomicU32, AtomicU64, Ordering};
 
 /// The control period (ns).
 pub const PERIOD_NS: u64 = 1_000_000;
@@ -173,6 +173,8 @@ pub struct LiveStatus {
     estops: AtomicU64,
     last_estop_ns: AtomicU64,
     vented: AtomicBool,
+    /// Periods in a row with every |θ̇| below [`REST_SPEED_DEG_S`] (saturating).
+    rest_periods: AtomicU32,
     /// The last measured θ (deg) and θ̇ (deg/s) per joint, as f64 bits.
     theta_bits: [AtomicU64; JOINTS],
     omega_bits: [AtomicU64; JOINTS],
@@ -180,8 +182,17 @@ pub struct LiveStatus {
     link: [AtomicU64; 4],
 }
 
-/// A session starts only with the wrist at rest: every |θ̇| below this (deg/s).
+/// A session starts only with the wrist at rest: every |θ̇| below this (deg/s) ...
 pub const REST_SPEED_DEG_S: f64 = 5.0;
+/// ... for this many periods in a row in the safe state (300 ms). One slow reading is not rest:
+/// a wrist vented in motion swings about its resting posture (the simulated one with a period
+/// of about 0.4 s) and passes below any speed at each turning point, and a wrist vented at a
+/// turning point of its trajectory is slow for a moment while the muscles let go. A session
+/// started there (after an e-stop at −18.6°, the first reading below 5°/s) was carried off at
+/// 62°/s within 45 ms: the muscles, pressurised again away from their neutral posture, pull
+/// it back faster than any controller can catch through the valves' dead time and lag. 300 ms
+/// outlasts the muscles' venting (τ = 40 ms) and half that swing.
+pub const REST_PERIODS: u32 = 300;
 
 /// The control thread's state.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -234,14 +245,17 @@ pub struct StatusSnapshot {
     pub theta_deg: PerJoint<f64>,
     /// The last measured rates θ̇ (deg/s).
     pub omega_deg_s: PerJoint<f64>,
+    /// Periods in a row with every |θ̇| below [`REST_SPEED_DEG_S`] (saturating).
+    pub rest_periods: u32,
     /// The device link's counters, refreshed every second.
     pub link: crate::device::LinkCounters,
 }
 
 impl StatusSnapshot {
-    /// Whether the wrist is at rest (every |θ̇| below [`REST_SPEED_DEG_S`]).
+    /// Whether the wrist is at rest: every |θ̇| below [`REST_SPEED_DEG_S`] for the last
+    /// [`REST_PERIODS`] periods.
     pub fn at_rest(&self) -> bool {
-        self.omega_deg_s.iter().all(|w| w.abs() < REST_SPEED_DEG_S)
+        self.rest_periods >= REST_PERIODS
     }
 }
 
@@ -278,6 +292,7 @@ impl LiveStatus {
             omega_deg_s: std::array::from_fn(|j| {
                 f64::from_bits(self.omega_bits[j].load(Ordering::Relaxed))
             }),
+            rest_periods: self.rest_periods.load(Ordering::Relaxed),
         }
     }
 
@@ -359,8 +374,9 @@ pub fn spawn(
                 periods: 0,
                 overruns: 0,
                 last_theta_deg: [0.0; JOINTS],
-                last_omega_deg_s: [0.0; JOINTS],
+                rest_periods: 0,
                 approach: Approach::default(),
+                announced: false,
             };
             t.main_loop();
             t.live.set_state(ThreadState::Stopped, -1);
@@ -394,10 +410,14 @@ struct ControlThread {
     overruns: u64,
     /// The last measured posture (deg), where a session's approach starts.
     last_theta_deg: PerJoint<f64>,
-    /// The last measured rates (deg/s): a session starts only at rest.
-    last_omega_deg_s: PerJoint<f64>,
+    /// Periods in a row at rest ([`REST_SPEED_DEG_S`]): a session starts only after
+    /// [`REST_PERIODS`].
+    rest_periods: u32,
     /// The running session's approach.
     approach: Approach,
+    /// The latched fault or e-stop has been made known (a session's end, or the idle state and
+    /// a `Tripped` event); cleared by a reset.
+    announced: bool,
 }
 
 impl ControlThread {
@@ -512,12 +532,14 @@ impl ControlThread {
                         self.publish_idle();
                         self.emit(Event::Tripped(f));
                     }
+                    self.announced = true;
                     // Last: whoever waits for this count then sees the `estop` state too.
                     self.live.estops.fetch_add(1, Ordering::AcqRel);
                 }
                 ToControl::Reset => {
                     if self.run.is_none() {
                         self.supervisor.reset();
+                        self.announced = false;
                         self.publish_idle();
                         self.emit(Event::Reset);
                     }
@@ -533,11 +555,7 @@ impl ControlThread {
             Some("a session is already running")
         } else if self.supervisor.tripped().is_some() {
             Some("a fault or e-stop is latched; reset first")
-        } else if self
-            .last_omega_deg_s
-            .iter()
-            .any(|w| w.abs() >= REST_SPEED_DEG_S)
-        {
+        } else if self.rest_periods < REST_PERIODS {
             Some("the wrist is still moving; a session starts with it at rest")
         } else if self.device.arm().is_err() {
             Some("the device cannot be armed")
@@ -576,9 +594,23 @@ impl ControlThread {
             self.live.omega_bits[j].store(m.omega_deg_s[j].to_bits(), Ordering::Relaxed);
         }
         self.last_theta_deg = m.theta_deg;
-        self.last_omega_deg_s = m.omega_deg_s;
+        // Rest is counted in the safe state only: from the vent on, so that the window takes in
+        // the muscles letting go and the swing that follows.
+        let still = m.omega_deg_s.iter().all(|w| w.abs() < REST_SPEED_DEG_S);
+        self.rest_periods = if still && self.run.is_none() {
+            self.rest_periods.saturating_add(1)
+        } else {
+            0
+        };
+        self.live
+            .rest_periods
+            .store(self.rest_periods, Ordering::Relaxed);
         if let Err(f) = self.supervisor.check_period(late_ns, &m) {
-            return self.fault(f);
+            self.fault(f);
+            // Latched: hold the safe state and keep the device's clock going, as idle does
+            // (a simulated wrist advances only when written to; a real one goes on moving).
+            let _ = self.device.write(&[0.0; JOINTS]);
+            return;
         }
         let Some(run) = self.run.as_mut() else {
             // Idle: the robot stays in its safe state; keep the device's clock going.
@@ -622,16 +654,20 @@ impl ControlThread {
         }
     }
 
+    /// Put the robot in its safe state for `f` and latch it; the first time, say so: the
+    /// running session ends faulted, or (idle) the state and a `Tripped` event show it. The
+    /// supervisor's own checks latch before they report, so whether this fault is news is
+    /// [`ControlThread::announced`], not whether the supervisor was tripped.
     fn fault(&mut self, f: Fault) {
         let _ = self.device.safe_state();
-        let first = self.supervisor.tripped().is_none();
         let f = self.supervisor.trip(f);
         if self.run.is_some() {
             self.end(End::Faulted(f));
-        } else if first {
+        } else if !self.announced {
             self.publish_idle();
             self.emit(Event::Tripped(f));
         }
+        self.announced = true;
     }
 
     /// End the running session (if any) and hand its run back.
@@ -675,6 +711,12 @@ mod tests {
         SupervisorLimits::new([40.0; 3], [120.0; 3])
     }
 
+    /// The server's idle limits: the hardware's. A wrist vented in motion may swing faster
+    /// than a session's limits allow.
+    fn idle_limits() -> SupervisorLimits {
+        SupervisorLimits::new([60.0, 40.0, 80.0], [200.0; 3])
+    }
+
     /// The simulated robot, reporting whether its valves are in the safe state.
     struct Watched {
         inner: SimDevice,
@@ -708,7 +750,7 @@ mod tests {
             safe: safe.clone(),
         };
         (
-            spawn(Box::new(device), Clock::Virtual, limits()).unwrap(),
+            spawn(Box::new(device), Clock::Virtual, idle_limits()).unwrap(),
             safe,
         )
     }
@@ -758,9 +800,27 @@ mod tests {
         assert!(h.commands.push(cmd).is_ok(), "command ring full");
     }
 
-    /// Start `run` and wait for `Started`; returns the samples seen so far.
+    /// Wait (10 s at most) until the thread reports the wrist at rest, as `Robot::start` does.
+    fn wait_at_rest(h: &ControlHandle) {
+        let t0 = Instant::now();
+        while !h.status.snapshot().at_rest() {
+            let st = h.status.snapshot();
+            assert!(
+                t0.elapsed() < Duration::from_secs(10),
+                "never at rest: {:?} {:?} {:?}",
+                st.theta_deg,
+                st.omega_deg_s,
+                st.state
+            );
+            std::thread::yield_now();
+        }
+    }
+
+    /// Once the wrist is at rest, start `run` and wait for `Started`; returns the samples seen
+    /// so far.
     fn start(h: &mut ControlHandle, run: Box<Run>) -> Vec<Sample> {
         let id = run.id;
+        wait_at_rest(h);
         send(h, ToControl::Start(run));
         let mut samples = Vec::new();
         match next_event(h, &mut samples) {
@@ -833,13 +893,8 @@ mod tests {
         }
         send(&mut h, ToControl::Reset);
         assert!(matches!(next_event(&mut h, &mut samples), Event::Reset));
-        // The vented wrist swings for a moment after an e-stop mid-motion; a session starts
-        // only once it is at rest.
-        let t0 = Instant::now();
-        while !h.status.snapshot().at_rest() {
-            assert!(t0.elapsed() < Duration::from_secs(10), "never at rest");
-            std::thread::sleep(Duration::from_millis(5));
-        }
+        // The vented wrist swings for a moment after an e-stop mid-motion; `start` waits until
+        // it is at rest.
         start(&mut h, run(3, 1.0, limits()));
         shutdown(h);
     }
@@ -937,6 +992,67 @@ mod tests {
         }
         // Every sample before the fault is kept, and all are inside the limit.
         assert!(!samples.is_empty() && samples.iter().all(|s| s.theta_deg[0].abs() <= 5.0));
+        shutdown(h);
+    }
+
+    /// Issue 11: a session once faulted with "FE moved at 61.3 deg/s" 26 ms after it started,
+    /// right after an e-stop and a reset. "At rest" was one reading below 5°/s, which a wrist
+    /// vented in motion gives while its muscles let go and at each turning point of the swing
+    /// that follows; pressurised again there, away from their neutral posture, the muscles
+    /// pulled it back faster than the patient's speed limit.
+    #[test]
+    fn after_an_estop_in_motion_a_session_starts_only_once_the_swing_has_died_down() {
+        // A patient with a low speed limit.
+        let patient = SupervisorLimits::new([30.0, 20.0, 40.0], [20.0; 3]);
+        let mut h = handle();
+        let mut samples = start(&mut h, run(1, 60.0, patient));
+        let t0 = Instant::now();
+        while samples.last().is_none_or(|s| s.theta_deg[0] > -12.0) {
+            while let Ok(s) = h.samples.pop() {
+                samples.push(s);
+            }
+            assert!(
+                t0.elapsed() < Duration::from_secs(10),
+                "FE never reached -12 deg"
+            );
+        }
+        send(&mut h, ToControl::EStop);
+        match next_event(&mut h, &mut samples) {
+            Event::Done { end, .. } => assert_eq!(end, End::EStopped),
+            _ => panic!("expected Done"),
+        }
+        send(&mut h, ToControl::Reset);
+        assert!(matches!(next_event(&mut h, &mut samples), Event::Reset));
+        // `start` starts as soon as the thread calls the wrist at rest: the supervisor holds the
+        // patient's 20°/s from the first period on.
+        let mut after = start(&mut h, run(2, 2.0, patient));
+        match next_event(&mut h, &mut after) {
+            Event::Done { end, .. } => assert_eq!(end, End::Completed),
+            _ => panic!("expected Done"),
+        }
+        shutdown(h);
+    }
+
+    /// A fault while idle is news too: the supervisor's checks latch before they report, and a
+    /// fault found that way was latched without a `Tripped` event or the `faulted` state, so
+    /// `GET /device` said idle while every start was refused.
+    #[test]
+    fn a_fault_while_idle_shows_in_the_state_and_an_event() {
+        let device = Swinging(SimDevice::new(PlantParams::nominal(), 1, Disturbance::None));
+        // Idle limits the swinging wrist (20°/s) exceeds.
+        let mut h = spawn(
+            Box::new(device),
+            Clock::Virtual,
+            SupervisorLimits::new([40.0; 3], [10.0; 3]),
+        )
+        .unwrap();
+        match next_event(&mut h, &mut Vec::new()) {
+            Event::Tripped(Fault::Speed { joint, .. }) => {
+                assert_eq!(joint, carpal_control::Joint::AA)
+            }
+            _ => panic!("expected Tripped"),
+        }
+        assert_eq!(h.status.snapshot().state, ThreadState::Faulted);
         shutdown(h);
     }
 }
