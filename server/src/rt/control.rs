@@ -188,8 +188,8 @@ pub const REST_SPEED_DEG_S: f64 = 5.0;
 /// a wrist vented in motion swings about its resting posture (the simulated one with a period
 /// of about 0.4 s) and passes below any speed at each turning point, and a wrist vented at a
 /// turning point of its trajectory is slow for a moment while the muscles let go. A session
-/// started there (after an e-stop at −18.6°, the first reading below 5°/s) was carried off at
-/// 62°/s within 45 ms: the muscles, pressurised again away from their neutral posture, pull
+/// started there (after an e-stop at −18.7°, the first reading below 5°/s) was carried off at
+/// 62°/s within 44 ms: the muscles, pressurised again away from their neutral posture, pull
 /// it back faster than any controller can catch through the valves' dead time and lag. 300 ms
 /// outlasts the muscles' venting (τ = 40 ms) and half that swing.
 pub const REST_PERIODS: u32 = 300;
