@@ -11,6 +11,8 @@ use super::histogram::Histogram;
 /// What one run of the loop measured.
 #[derive(Clone, Debug)]
 pub struct LoopStats {
+    /// Deadline 0 on CLOCK_MONOTONIC (ns): deadline k is `start_ns + k·period_ns`.
+    pub start_ns: u64,
     /// Wake-up latency: woken − deadline.
     pub wake: Histogram,
     /// Time spent in the work of each period.
@@ -27,14 +29,15 @@ pub struct LoopStats {
 /// deadline and spinning the rest. `work` gets the index of the deadline it serves. Allocates
 /// only before the first period.
 pub fn run_periodic(period_ns: u64, n: u64, spin_ns: u64, mut work: impl FnMut(u64)) -> LoopStats {
+    let start = now_ns() + period_ns;
     let mut stats = LoopStats {
+        start_ns: start,
         wake: Histogram::new(),
         compute: Histogram::new(),
         periods: n,
         skipped: 0,
         overruns: 0,
     };
-    let start = now_ns() + period_ns;
     let mut k = 0;
     while k < n {
         let deadline = start + k * period_ns;
@@ -76,8 +79,27 @@ mod tests {
         assert!(stats.overruns >= 1 && stats.skipped >= 4, "{stats:?}");
         assert!(served.windows(2).all(|w| w[0] < w[1]));
         assert_eq!(stats.wake.count(), served.len() as u64);
-        // Never runs before its deadline, spin or not.
-        let early = run_periodic(100_000, 20, 100_000, |_| {});
-        assert_eq!(early.periods, 20);
+    }
+
+    #[test]
+    fn never_runs_before_its_deadline_spin_or_not() {
+        // The work reads the clock itself: the loop's own lateness figure saturates at 0, so it
+        // could not show an early wake-up.
+        for spin_ns in [0, 50_000, 100_000] {
+            let mut ran = Vec::with_capacity(20);
+            let called = now_ns();
+            let stats = run_periodic(100_000, 20, spin_ns, |k| ran.push((k, now_ns())));
+            // The schedule the check uses is the loop's own: one period after the call.
+            assert!(stats.start_ns >= called + 100_000, "{stats:?}");
+            assert_eq!(ran.len() as u64 + stats.skipped, 20, "{stats:?}");
+            for &(k, t) in &ran {
+                let deadline = stats.start_ns + k * 100_000;
+                assert!(
+                    t >= deadline,
+                    "spin {spin_ns} ns: deadline {k} ran {} ns early",
+                    deadline - t
+                );
+            }
+        }
     }
 }
