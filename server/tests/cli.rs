@@ -227,12 +227,19 @@ fn bench_rt_reports_the_contract_fields_for_both_loops() {
         for f in ["wake_p50_us", "wake_p99_us", "wake_p999_us", "wake_max_us"] {
             assert!(r[f].as_f64().unwrap() >= 0.0, "{f} in {r}");
         }
-        // Every deadline of the second is accounted for, served or skipped.
-        assert_eq!(r["periods"], 1000);
-        assert!(r["overruns"].as_u64().unwrap() <= 1000);
+        // Every deadline of the second is accounted for: the periods the work ran (counted
+        // by the wake-up histogram) and those skipped (counted where they are skipped) add up
+        // to the second's 1000, and each overrun skipped at least one (the last may have
+        // none left to skip).
+        let count = |f: &str| r[f].as_u64().unwrap_or_else(|| panic!("{f} in {r}"));
+        assert_eq!(count("periods"), 1000, "{r}");
+        assert_eq!(count("served") + count("skipped"), 1000, "{r}");
+        assert!(count("overruns") <= count("skipped") + 1, "{r}");
         assert!(r["wake_p50_us"].as_f64() <= r["wake_p99_us"].as_f64());
         assert!(r["wake_p99_us"].as_f64() <= r["wake_max_us"].as_f64().map(|m| m + 1.0));
     }
+    // The control loop: a period woken more than 1 ms late has passed its next deadline.
+    assert!(v["late_over_1ms"].as_u64() <= v["overruns"].as_u64(), "{v}");
     assert!(v["realtime"]["sched_fifo"].is_boolean());
     let out = carpal(&["bench", "rt", "--seconds", "0"]);
     assert_clear_error(&out, "0");

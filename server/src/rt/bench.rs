@@ -31,6 +31,8 @@ pub struct LoopReport {
     pub overruns: u64,
     /// Deadlines in the run.
     pub periods: u64,
+    /// Deadlines the work ran for (counted by the wake-up histogram, apart from `skipped`).
+    pub served: u64,
     /// Deadlines skipped after overruns.
     pub skipped: u64,
     /// Periods that woke more than 1 ms late.
@@ -58,6 +60,7 @@ impl LoopReport {
             wake_max_us: wake.max_us(),
             overruns,
             periods,
+            served: wake.count(),
             skipped,
             late_over_1ms: wake.count_above_us(1_000),
             compute_p99_us: compute.quantile_us(0.99),
@@ -155,32 +158,32 @@ fn tokio_loop(n: u64) -> Result<LoopReport, String> {
         let mut work = Work::new();
         let mut wake = Histogram::new();
         let mut compute = Histogram::new();
-        let mut interval = tokio::time::interval(std::time::Duration::from_nanos(PERIOD_NS));
-        interval.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
+        // Deadline k is start + k·period exactly: with `interval`, which takes its own now,
+        // the ticks fell a hair before `start`'s multiples and k counted one tick twice.
         let start = tokio::time::Instant::now();
-        let mut overruns = 0;
-        let mut served = 0;
-        let mut last_k = None;
+        let period = std::time::Duration::from_nanos(PERIOD_NS);
+        let mut interval = tokio::time::interval_at(start, period);
+        interval.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
+        let (mut overruns, mut skipped) = (0, 0);
+        // The next deadline not yet served or skipped.
+        let mut next_k = 0;
         loop {
             let scheduled = interval.tick().await;
             let woke = tokio::time::Instant::now();
             let k = (scheduled - start).as_nanos() as u64 / PERIOD_NS;
+            if k > next_k {
+                overruns += 1;
+                skipped += k.min(n) - next_k;
+            }
             if k >= n {
                 break;
             }
-            if let Some(prev) = last_k
-                && k > prev + 1
-            {
-                overruns += 1;
-            }
-            last_k = Some(k);
+            next_k = k + 1;
             wake.record((woke - scheduled).as_nanos() as u64);
             let t0 = now_ns();
             work.period(k);
             compute.record(now_ns() - t0);
-            served += 1;
         }
-        let skipped = n - served.min(n);
         Ok(LoopReport::from_histograms(
             &wake, &compute, n, skipped, overruns,
         ))
