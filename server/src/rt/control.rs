@@ -905,8 +905,16 @@ mod tests {
     fn a_session_does_not_start_while_the_wrist_moves() {
         let device = Swinging(SimDevice::new(PlantParams::nominal(), 1, Disturbance::None));
         let mut h = spawn(Box::new(device), Clock::Virtual, limits()).unwrap();
-        // Let the thread read the device at least once.
-        std::thread::sleep(Duration::from_millis(20));
+        // Wait until the thread has read the device: the speed it publishes is the one it
+        // checks a start against, stored in the same period, before it next takes a command.
+        let t0 = Instant::now();
+        while h.status.snapshot().at_rest() {
+            assert!(
+                t0.elapsed() < Duration::from_secs(10),
+                "never read the device"
+            );
+            std::thread::yield_now();
+        }
         send(&mut h, ToControl::Start(run(9, 1.0, limits())));
         match next_event(&mut h, &mut Vec::new()) {
             Event::Refused { reason, run } => {
@@ -915,7 +923,6 @@ mod tests {
             }
             _ => panic!("expected Refused"),
         }
-        assert!(!h.status.snapshot().at_rest());
         shutdown(h);
     }
 
