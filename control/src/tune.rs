@@ -368,6 +368,126 @@ fn evaluate_all(cands: &[(Vec<f64>, Gains)], sim: &SimConfig, threads: usize) ->
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::joint::Bounds;
+    use crate::plant::PlantParams;
+    use crate::trajectory::Trajectory;
+
+    /// The tuning experiment (nominal plant, Group 1, the tuning seed 7), `seconds` long.
+    fn experiment(seconds: f64) -> SimConfig {
+        SimConfig::new(
+            PlantParams::nominal(),
+            Trajectory::Group1,
+            seconds,
+            7,
+            Bounds::PAPER,
+        )
+    }
+
+    fn metrics(rmse_deg: f64, e_m_deg: f64, violations: u32) -> JointMetrics {
+        JointMetrics {
+            e_m_deg,
+            t_s_s: 1.0,
+            rmse_deg,
+            band_deg: 0.2,
+            violations,
+            violation_time_s: 0.1 * f64::from(violations),
+            max_abs_u_bar: 2.0,
+            recovery_s: None,
+            pulse_max_dev_deg: None,
+        }
+    }
+
+    #[test]
+    fn cost_is_rmse_a_tenth_of_e_m_and_one_per_violation_over_fe_and_aa() {
+        // PS does not count, however bad.
+        let m = [
+            metrics(0.5, 2.0, 1),
+            metrics(0.25, 1.0, 0),
+            metrics(100.0, 50.0, 7),
+        ];
+        assert_eq!(cost(&m), (0.5 + 0.2 + 1.0) + (0.25 + 0.1));
+        assert_eq!(cost(&[metrics(0.0, 0.0, 0); 3]), 0.0);
+        let mut bad = m;
+        bad[0].rmse_deg = f64::NAN;
+        assert_eq!(cost(&bad), f64::INFINITY);
+        let mut bad = m;
+        bad[1].e_m_deg = f64::INFINITY;
+        assert_eq!(cost(&bad), f64::INFINITY);
+        let mut bad = m;
+        bad[2].rmse_deg = f64::NAN;
+        assert_eq!(cost(&bad), cost(&m), "PS is left out, NaN or not");
+    }
+
+    #[test]
+    fn evaluate_adds_the_experiment_and_the_robustness_run() {
+        // 35 s: past the robustness run's load step at 30 s.
+        let sim = experiment(35.0);
+        let g = Gains::tuning_start(ControllerKind::Pid);
+        let run_cost = |s: &SimConfig| {
+            let mut c = g.build(s.loop_setup());
+            cost(&run(s, &mut c).metrics(&s.metrics_config()))
+        };
+        // docs/tuning.md: the same run with 1.5x the valve dead time, under +0.3 bar on every
+        // joint from the start and -0.3 bar from 30 s on.
+        let mut robust = sim.clone();
+        robust.plant.valve.delay_s *= 1.5;
+        robust.disturbance = Disturbance::Step {
+            at_s: 30.0,
+            before_bar: 0.3,
+            after_bar: -0.3,
+        };
+        let (nominal, perturbed) = (run_cost(&sim), run_cost(&robust));
+        assert!(nominal.is_finite() && perturbed.is_finite());
+        assert_ne!(nominal, perturbed, "the robustness run is another run");
+        assert_eq!(evaluate(&g, &sim), nominal + perturbed);
+        // Parameters that fail validation are not run.
+        let Gains::Pid(mut p) = g else { unreachable!() };
+        p.kp[1] = -1.0;
+        assert_eq!(evaluate(&Gains::Pid(p), &sim), f64::INFINITY);
+    }
+
+    #[test]
+    fn tune_spends_its_budget_keeps_the_best_and_does_not_depend_on_the_threads() {
+        let base = Gains::tuning_start(ControllerKind::Pid);
+        let cfg = |threads| TuneConfig {
+            sim: experiment(12.0),
+            budget: 7, // the start, a generation of 4, one of 2
+            seed: 3,
+            threads,
+        };
+        let mut calls = Vec::new();
+        let r = tune(&base, &cfg(2), |n, best| calls.push((n, best)));
+        assert_eq!(r.evaluations, 7);
+        let ns: Vec<usize> = calls.iter().map(|c| c.0).collect();
+        assert_eq!(
+            ns,
+            [1, 5, 7],
+            "progress after the start and each generation"
+        );
+        assert!(calls.windows(2).all(|w| w[1].1 <= w[0].1), "{calls:?}");
+        // The start is the base's own point, and what is reported is what the gains cost.
+        let start = decode(&base, &encode(&base));
+        assert_eq!(r.start_cost, evaluate(&start, &cfg(2).sim));
+        assert_eq!(calls[0].1, r.start_cost);
+        assert_eq!(r.cost, evaluate(&r.gains, &cfg(2).sim));
+        assert_eq!(r.cost, calls[2].1);
+        assert!(r.cost <= r.start_cost);
+        // Deterministic, and the same on one thread as on several (docs/tuning.md).
+        let one = tune(&base, &cfg(1), |_, _| {});
+        assert_eq!(one.gains, r.gains);
+        assert_eq!(one.cost, r.cost);
+        // A budget of one evaluates the start only.
+        let r1 = tune(
+            &base,
+            &TuneConfig {
+                budget: 1,
+                ..cfg(2)
+            },
+            |_, _| {},
+        );
+        assert_eq!((r1.evaluations, &r1.gains), (1, &start));
+        assert_eq!(r1.cost, r.start_cost);
+    }
 
     #[test]
     fn encode_decode_round_trips_inside_the_ranges() {
