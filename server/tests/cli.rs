@@ -1,4 +1,5 @@
-//! The `carpal` command line as a user meets it: the JSON contract and clear errors.
+//! The `carpal` command line as a user meets it: the JSON contract and clear errors, `carpal
+//! tune` with a small budget and `carpal bench serial` against `carpal devsim` for a second.
 
 use std::process::{Command, Output};
 
@@ -243,4 +244,123 @@ fn bench_rt_reports_the_contract_fields_for_both_loops() {
     assert!(v["realtime"]["sched_fifo"].is_boolean());
     let out = carpal(&["bench", "rt", "--seconds", "0"]);
     assert_clear_error(&out, "0");
+}
+
+/// `carpal tune --controller pid --budget 5`, then `extra`.
+fn tune_pid(extra: &[&str]) -> Output {
+    carpal(&[&["tune", "--controller", "pid", "--budget", "5"][..], extra].concat())
+}
+
+#[test]
+fn tune_prints_and_saves_the_gains_and_gives_the_same_file_again() {
+    use carpal_control::controllers::{ControllerKind, Gains};
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("pid.toml");
+    let tune = || {
+        let run = tune_pid(&["--out", out.to_str().unwrap()]);
+        assert_success(&run);
+        String::from_utf8(run.stdout).unwrap()
+    };
+    let printed = tune();
+    let mut lines = printed.lines();
+    assert_eq!(
+        lines.next(),
+        Some("# carpal tune --controller pid --budget 5 --plant nominal --seed 1")
+    );
+    // "# cost C (start S); …": the search keeps the best, so never worse than its start.
+    let costs: Vec<f64> = lines.next().unwrap()["# cost ".len()..]
+        .split([' ', '(', ')', ';'])
+        .filter_map(|w| w.parse().ok())
+        .collect();
+    assert!(costs.len() == 2 && costs[0] <= costs[1], "{printed}");
+    let saved = std::fs::read_to_string(&out).unwrap();
+    assert_eq!(saved, printed, "saved as printed");
+    let g: Gains = toml::from_str(&printed).unwrap();
+    assert_eq!(g.kind(), ControllerKind::Pid);
+    assert_ne!(
+        g,
+        Gains::tuning_start(g.kind()),
+        "five evaluations found better"
+    );
+    // The search is deterministic: the same command writes the same file, bit for bit.
+    assert_eq!(tune(), printed);
+    // It starts from a gains file for the same controller only.
+    let do_ismc = toml::to_string(&Gains::default_for(ControllerKind::DoIsmc)).unwrap();
+    let other = temp_file("tune-start.toml", &do_ismc);
+    let run = tune_pid(&["--gains", other.to_str().unwrap()]);
+    assert_clear_error(&run, "the starting gains are for do-ismc, not pid");
+    let run = carpal(&["tune", "--controller", "pid", "--budget", "0"]);
+    assert_clear_error(&run, "budget");
+}
+
+/// `carpal devsim --pty` (killed when dropped) and the path of its pty.
+struct Devsim(std::process::Child, String);
+
+impl Devsim {
+    fn start() -> Devsim {
+        use std::io::BufRead;
+        let mut child = Command::new(env!("CARGO_BIN_EXE_carpal"))
+            .args(["devsim", "--pty"])
+            .stdin(std::process::Stdio::piped())
+            .stdout(std::process::Stdio::piped())
+            .spawn()
+            .expect("devsim starts");
+        let mut first = String::new();
+        std::io::BufReader::new(child.stdout.take().unwrap())
+            .read_line(&mut first)
+            .unwrap();
+        let path = first
+            .strip_prefix("pty: ")
+            .expect(&first)
+            .trim()
+            .to_string();
+        Devsim(child, path)
+    }
+}
+
+impl Drop for Devsim {
+    fn drop(&mut self) {
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}
+
+#[test]
+fn bench_serial_against_the_emulator_reports_its_fields() {
+    let dev = Devsim::start();
+    let args = ["--round-trips", "50", "--seconds", "1"];
+    let out = carpal(&[&["bench", "serial", "--port", &dev.1][..], &args].concat());
+    assert_success(&out);
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).expect("one JSON object");
+    let f = |k: &str| v[k].as_f64().unwrap_or_else(|| panic!("{k} in {v}"));
+    assert_eq!(v["round_trips"], 50, "{v}");
+    assert_eq!(v["periods"], 1000, "{v}");
+    for q in ["round_trip", "read", "write"] {
+        let (p99, max) = (f(&format!("{q}_p99_us")), f(&format!("{q}_max_us")));
+        assert!(0.0 < max && p99 <= max + 1.0, "{q} in {v}");
+    }
+    assert!(f("round_trip_p50_us") <= f("round_trip_p99_us"), "{v}");
+    assert!(f("wake_p99_us") >= 0.0, "{v}");
+    // The emulator sends a MEASUREMENT every millisecond and a new IMU sample in every
+    // other; a new IMU sample comes only with a new frame.
+    let (frames, imu) = (f("fresh_frame_share"), f("fresh_imu_share"));
+    assert!(0.0 < imu && imu <= frames && frames <= 1.0, "{v}");
+    assert!(
+        f("slow_io_periods_that_slept") <= f("slow_io_periods"),
+        "{v}"
+    );
+    assert!(f("slow_io_periods") <= 1000.0, "{v}");
+    assert!(
+        v["counters"].as_array().is_some_and(|c| c.len() == 2),
+        "{v}"
+    );
+    drop(dev);
+    let out = carpal(
+        &[
+            &["bench", "serial", "--port", "/nonexistent/tty"][..],
+            &args,
+        ]
+        .concat(),
+    );
+    assert_clear_error(&out, "/nonexistent/tty");
 }
