@@ -79,6 +79,13 @@ impl Devsim {
         self.expect_line(&format!("ok: {cmd}"));
     }
 
+    /// The emulator's own counters (`stats`): frames written, dropped, not written.
+    fn stats(&mut self) -> Value {
+        writeln!(self.stdin, "stats").unwrap();
+        let l = self.expect_line("ok: stats ");
+        serde_json::from_str(&l["ok: stats ".len()..]).unwrap()
+    }
+
     fn server(&self) -> App {
         let dir = tempfile::tempdir().unwrap().keep();
         let device = format!("serial:{}", self.port.display());
@@ -112,6 +119,20 @@ fn wait_samples(app: &App, t: &str, id: i64, n: i64) {
         }
         assert_eq!(s["status"], "running", "{s}");
         assert!(t0.elapsed() < Duration::from_secs(20), "{s}");
+        std::thread::sleep(Duration::from_millis(50));
+    }
+}
+
+/// Poll `GET /device` until `done` holds (20 s at most: only so that a broken counter fails the
+/// test instead of hanging it).
+fn wait_device(app: &App, t: &str, what: &str, done: impl Fn(&Value) -> bool) {
+    let t0 = Instant::now();
+    loop {
+        let d = app.get("/device", Some(t)).expect(200);
+        if done(&d) {
+            return;
+        }
+        assert!(t0.elapsed() < Duration::from_secs(20), "never {what}: {d}");
         std::thread::sleep(Duration::from_millis(50));
     }
 }
@@ -191,10 +212,10 @@ fn corrupted_bytes_are_counted_and_the_session_goes_on() {
     dev.fault("corrupt 30");
     let s = app.wait_session(&t, id, |s| s["status"] != "running");
     assert_eq!(s["status"], "completed", "{s}");
-    std::thread::sleep(Duration::from_millis(1100)); // the counters refresh every second
-    let d = app.get("/device", Some(&t)).expect(200);
-    assert!(d["link"]["rejected"].as_u64().unwrap() >= 30, "{d}");
-    assert!(d["link"]["lost"].as_u64().unwrap() >= 30, "{d}");
+    // GET /device publishes the link's counters once a second.
+    wait_device(&app, &t, "counted the 30 corrupted frames", |d| {
+        d["link"]["rejected"].as_u64() >= Some(30) && d["link"]["lost"].as_u64() >= Some(30)
+    });
 }
 
 #[test]
@@ -230,15 +251,9 @@ fn a_port_that_disappears_faults_the_session_and_the_link_comes_back() {
     assert_faulted(&app, &t, id, "disconnected");
     dev.fault("reappear");
     // The device reconnects by itself; a reset then clears the latched fault.
-    let t0 = Instant::now();
-    loop {
-        std::thread::sleep(Duration::from_millis(200));
-        let d = app.get("/device", Some(&t)).expect(200);
-        if d["link"]["reconnects"].as_u64().unwrap() >= 1 {
-            break;
-        }
-        assert!(t0.elapsed() < Duration::from_secs(10), "{d}");
-    }
+    wait_device(&app, &t, "reconnected", |d| {
+        d["link"]["reconnects"].as_u64() >= Some(1)
+    });
     let r = app
         .post("/device/reset", Some(&t), &Value::Null)
         .expect(200);
@@ -309,13 +324,19 @@ fn run_until(
     );
 }
 
-/// Open the device on `dev` and run until measurements flow, then take the port away.
-fn open_then_disappear(dev: &mut Devsim) -> SerialDevice {
+/// Open the device on `dev` and run until measurements flow.
+fn open_and_measure(dev: &Devsim) -> SerialDevice {
     // Sanity: the counter sees an allocation and its free at all.
     let (_, n) = crate::allocations_during(|| drop(std::hint::black_box(vec![1u8; 64])));
     assert_eq!(n, 2);
     let mut d = SerialDevice::open(serial_config(dev)).expect("the device opens");
     run_until(&mut d, "measured", |_, r| r.is_ok()).unwrap();
+    d
+}
+
+/// Open the device on `dev` and run until measurements flow, then take the port away.
+fn open_then_disappear(dev: &mut Devsim) -> SerialDevice {
+    let mut d = open_and_measure(dev);
     dev.fault("disappear");
     let r = run_until(&mut d, "noticed the port was gone", |_, r| r.is_err());
     assert_eq!(r, Err(DeviceError::Disconnected));
@@ -423,4 +444,41 @@ fn a_bridge_whose_pressure_ceiling_is_below_the_hosts_is_refused() {
     if let Err(why) = SerialDevice::open(cfg) {
         panic!("the matching ceiling was refused: {why}");
     }
+}
+
+#[test]
+fn measurements_the_bridge_drops_are_counted_as_lost() {
+    let _one = one_at_a_time();
+    let mut dev = Devsim::start();
+    let mut d = open_and_measure(&dev);
+    let emulator = dev.stats();
+    let lost = d.counters().lost;
+    dev.fault("drop 25");
+    run_until(&mut d, "counted the 25 as lost", |d, _| {
+        d.counters().lost >= lost + 25
+    });
+    // The frames after the gap arrive and are used.
+    let frames = d.counters().measurements;
+    run_until(&mut d, "measured after the gap", |d, r| {
+        r.is_ok() && d.counters().measurements > frames + 10
+    });
+    let lost = d.counters().lost - lost;
+    let now = dev.stats();
+    let delta = |k: &str| now[k].as_u64().unwrap() - emulator[k].as_u64().unwrap();
+    assert_eq!(delta("dropped"), 25, "{now}");
+    // Beyond the 25, only frames the emulator could not write (a loaded machine) are lost.
+    let unwritten = delta("write_failed") + delta("write_partial");
+    assert!(lost <= 25 + unwritten, "lost {lost}, unwritten {unwritten}");
+}
+
+#[test]
+fn quit_ends_the_emulator_and_the_host_sees_the_bridge_go() {
+    let _one = one_at_a_time();
+    let mut dev = Devsim::start();
+    let mut d = open_and_measure(&dev);
+    dev.fault("quit");
+    let status = dev.child.wait().unwrap();
+    assert!(status.success(), "devsim ended with {status}");
+    let r = run_until(&mut d, "noticed the bridge was gone", |_, r| r.is_err());
+    assert_eq!(r, Err(DeviceError::Disconnected));
 }

@@ -223,7 +223,11 @@ pub fn run(port: Option<&Path>, seed: u64) -> Result<(), String> {
                     decoder = Decoder::new(Sender::Host);
                     configured = false;
                 }
-                Some("quit") => return Ok(()),
+                Some("quit") => {
+                    println!("ok: quit");
+                    let _ = std::io::stdout().flush();
+                    return Ok(());
+                }
                 Some("stats") => {
                     println!("ok: stats {}", stats.json());
                     let _ = std::io::stdout().flush();
