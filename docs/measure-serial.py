@@ -10,14 +10,24 @@
    not write, how late its 1 kHz loop ran) tell 'never sent' from 'sent but lost on the way'.
 2. The same session on the in-process simulated robot (`--clock virtual`) for the RMSE.
 3. `carpal bench serial --seconds M` against a fresh devsim.
+4. The session of 1. again with two busy loops beside it (`--hogs`, 2 by default; 0 skips it).
+5. `pty_delivery`: how long the kernel takes to hand a pty's bytes to a reader, with the writer
+   and the reader SCHED_FIFO when permitted (as the emulator and the host's reader thread are),
+   so that what remains is the kernel's tty worker (an ordinary SCHED_OTHER kworker). The link
+   times out after 90 ms without a frame: a machine where this goes past 90 ms faults sessions
+   `device timed out` (what tests/serial needs from the machine).
 
-The load average (`/proc/loadavg`) is recorded before and after each part: this is a shared
-2-core VM where others compile. Needs a release build (`cargo build --release`).
+The load average (`/proc/loadavg`) is recorded before and after each part, and the commit and
+the command with the whole: this is a shared 2-core VM where others compile. Needs a release
+build (`cargo build --release`). docs/serial-figures.json is this script's output, unedited:
+
+    python3 docs/measure-serial.py --out docs/serial-figures.json
 """
 
 import argparse
 import json
 import os
+import pty
 import subprocess
 import sys
 import tempfile
@@ -26,18 +36,7 @@ import time
 import queue
 
 from measure_common import CARPAL, Server, report  # beside this script
-
-
-def load():
-    with open("/proc/loadavg") as f:
-        return " ".join(f.read().split()[:3])
-
-
-def steal_ms():
-    """CPU time the hypervisor gave to others, both vCPUs (ms, from /proc/stat)."""
-    with open("/proc/stat") as f:
-        cpu = f.readline().split()
-    return int(cpu[8]) * 1000 // os.sysconf("SC_CLK_TCK")
+from measure_host import command, commit, load, steal_ms, with_busy_loops
 
 
 class Devsim:
@@ -99,6 +98,18 @@ class Session(Server):
 
 
 
+def published_after(srv):
+    """GET /device once the control thread has published its counters twice more (it does
+    every 1000 periods; `timing.periods` is stored first): they include all that happened
+    before the call."""
+    p0 = srv.call("GET", "/device")["timing"]["periods"]
+    while True:
+        d = srv.call("GET", "/device")
+        if d["timing"]["periods"] >= p0 + 2000:
+            return d
+        time.sleep(0.1)
+
+
 def serial_session(seconds):
     dev = Devsim()
     tmp = tempfile.mkdtemp()
@@ -113,8 +124,7 @@ def serial_session(seconds):
         load0, steal0 = load(), steal_ms()
         s = srv.session(seconds)
         load1, steal1 = load(), steal_ms()
-        time.sleep(1.2)  # the counters are published once a second
-        after = srv.call("GET", "/device")["link"]
+        after = published_after(srv)["link"]
         emu_after = dev.stats()
     finally:
         srv.stop()
@@ -168,25 +178,71 @@ def bench_serial(seconds):
     return r
 
 
+def fifo(priority):
+    """SCHED_FIFO at `priority` for the calling thread; False when not permitted."""
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+        return True
+    except PermissionError:
+        return False
+
+
+def pty_delivery(seconds):
+    """Delay from a write on a pty's master to the bytes read on its slave (ms), one write per
+    ms for `seconds`. The writer is a child process (no GIL shared with the reader)."""
+    master, slave = pty.openpty()
+    subprocess.run(["stty", "raw", "-echo"], stdin=slave, check=True)
+    load0 = load()
+    writer = os.fork()
+    if writer == 0:
+        fifo(60)  # the emulator's priority
+        t0 = time.monotonic_ns()
+        k = 0
+        while time.monotonic_ns() - t0 < seconds * 1e9:
+            k += 1
+            deadline = t0 + k * 1_000_000
+            while time.monotonic_ns() < deadline:
+                time.sleep(0.0002)
+            os.write(master, b"%d\n" % time.monotonic_ns())
+        os.write(master, b"end\n")
+        os._exit(0)
+    realtime = fifo(70)  # the host's reader thread's
+    delays, buf = [], b""
+    while True:
+        buf += os.read(slave, 4096)
+        now = time.monotonic_ns()
+        *lines, buf = buf.split(b"\n")
+        done = b"end" in lines
+        lines = lines[:lines.index(b"end")] if done else lines
+        delays += [(now - int(x)) / 1e6 for x in lines]
+        if done:
+            break
+    os.waitpid(writer, 0)
+    os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+    os.close(master)
+    os.close(slave)
+    d = sorted(delays)
+    return {"seconds": seconds, "sched_fifo": realtime, "load_before": load0,
+            "load_after": load(), "writes": len(d), "p50_ms": d[len(d) // 2],
+            "p99_ms": d[int(len(d) * 0.99)], "max_ms": d[-1],
+            "over_10ms": sum(x > 10 for x in d), "over_90ms": sum(x > 90 for x in d)}
+
+
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--seconds", type=int, default=60)
     ap.add_argument("--bench-seconds", type=int, default=30)
     ap.add_argument("--skip-bench", action="store_true")
     ap.add_argument("--skip-sim", action="store_true")
-    ap.add_argument("--hogs", type=int, default=0,
-                    help="busy loops (nice 0) to run beside the serial session, for a loaded run")
+    ap.add_argument("--hogs", type=int, default=2,
+                    help="busy loops (nice 0) beside a second serial session; 0: no such run")
+    ap.add_argument("--pty-seconds", type=int, default=30,
+                    help="length of the pty delivery measurement; 0 skips it")
     ap.add_argument("--out")
     a = ap.parse_args()
-    hogs = [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(a.hogs)]
-    try:
-        session = serial_session(a.seconds)
-    finally:
-        for h in hogs:
-            h.kill()
-            h.wait()
-    session["hogs"] = a.hogs
-    r = {"date": time.strftime("%Y-%m-%d %H:%M"), "serial_session": session}
+    r = {"date": time.strftime("%Y-%m-%d %H:%M"), "commit": commit(),
+         "command": command("docs/measure-serial.py"),
+         "serial_session": serial_session(a.seconds)}
     if not a.skip_sim:
         r["in_process_metrics"] = sim_session(a.seconds)
         m, s = r["serial_session"]["metrics"], r["in_process_metrics"]
@@ -195,6 +251,11 @@ def main():
                 j: m[j]["rmse_deg"] - s[j]["rmse_deg"] for j in ("FE", "AA")}
     if not a.skip_bench:
         r["bench_serial"] = bench_serial(a.bench_seconds)
+    if a.hogs:
+        r[f"serial_session_with_{a.hogs}_busy_loops"] = with_busy_loops(
+            a.hogs, [sys.executable, "-c", "'while True: pass'"], serial_session, a.seconds)
+    if a.pty_seconds:
+        r["pty_delivery"] = pty_delivery(a.pty_seconds)
     report(r, a.out)
 
 

@@ -1,6 +1,13 @@
 //! The serial path end to end: `carpal devsim` serves the simulated robot on a pty, `carpal
 //! serve --device serial:…` drives it (wall clock, so these sessions take real time: they are
 //! kept short), and the emulator injects faults on request.
+//!
+//! What the sessions need from the machine: the kernel's tty worker, an ordinary SCHED_OTHER
+//! kworker, must hand the pty's bytes over within the link's 90 ms timeout. On a saturated
+//! machine it does not always (2 cores at load 10: a 15 s session faulted in each of two runs),
+//! and a session then faults `device timed out`, as it should. A session that faults so with no
+//! fault injected fails with [`NEEDS_CPU`] (docs/device-protocol.md, "What the serial tests
+//! need").
 
 use crate::app::{App, spawn_app, spawn_with_clock};
 use carpal_control::plant::PlantParams;
@@ -12,6 +19,20 @@ use std::path::PathBuf;
 use std::process::{Child, ChildStdin, Command, Stdio};
 use std::sync::{Mutex, MutexGuard, mpsc};
 use std::time::{Duration, Instant};
+
+/// Why a session with no fault injected can end `device timed out`.
+const NEEDS_CPU: &str = "the link was quiet for 90 ms with no fault injected: this test needs \
+    a machine whose tty worker delivers the pty's bytes within 90 ms, which a saturated one does \
+    not (docs/device-protocol.md, 'What the serial tests need')";
+
+/// A session given no fault has `status`; one that ended `device timed out` instead fails with
+/// [`NEEDS_CPU`].
+fn assert_unfaulted(s: &Value, status: &str) {
+    if s["reason"] == "device timed out" {
+        panic!("{NEEDS_CPU}: {s}");
+    }
+    assert_eq!(s["status"], status, "{s}");
+}
 
 /// One wall-clock server and emulator at a time.
 static ONE_AT_A_TIME: Mutex<()> = Mutex::new(());
@@ -117,7 +138,7 @@ fn wait_samples(app: &App, t: &str, id: i64, n: i64) {
         if s["samples"].as_i64().unwrap() >= n {
             return;
         }
-        assert_eq!(s["status"], "running", "{s}");
+        assert_unfaulted(&s, "running");
         assert!(t0.elapsed() < Duration::from_secs(20), "{s}");
         std::thread::sleep(Duration::from_millis(50));
     }
@@ -154,7 +175,7 @@ fn assert_faulted(app: &App, t: &str, id: i64, reason: &str) -> Value {
 }
 
 #[test]
-fn a_group1_session_over_the_serial_path_matches_the_in_process_robot() {
+fn a_group1_session_over_the_serial_path_matches_the_in_process_robot_given_cpu_to_spare() {
     let _one = one_at_a_time();
     let dev = Devsim::start();
     let app = dev.server();
@@ -166,7 +187,7 @@ fn a_group1_session_over_the_serial_path_matches_the_in_process_robot() {
     );
     let (t, id) = start(&app, 15.0);
     let s = app.wait_session(&t, id, |s| s["status"] != "running");
-    assert_eq!(s["status"], "completed", "{s}");
+    assert_unfaulted(&s, "completed");
     assert_eq!(s["samples"], 15_000);
 
     // The same session on the in-process simulated robot.
@@ -211,7 +232,7 @@ fn corrupted_bytes_are_counted_and_the_session_goes_on() {
     wait_samples(&app, &t, id, 1000);
     dev.fault("corrupt 30");
     let s = app.wait_session(&t, id, |s| s["status"] != "running");
-    assert_eq!(s["status"], "completed", "{s}");
+    assert_unfaulted(&s, "completed");
     // GET /device publishes the link's counters once a second.
     wait_device(&app, &t, "counted the 30 corrupted frames", |d| {
         d["link"]["rejected"].as_u64() >= Some(30) && d["link"]["lost"].as_u64() >= Some(30)
@@ -266,7 +287,12 @@ fn the_emulators_watchdog_vents_when_the_server_dies() {
     let dev = Devsim::start();
     let mut app = dev.server();
     let (t, id) = start(&app, 30.0);
-    wait_samples(&app, &t, id, 1000);
+    // Killed once the bridge reports itself armed (not vented), not a second later: the less
+    // time on the wall clock, the less a loaded machine can end the session first.
+    wait_samples(&app, &t, id, 1);
+    wait_device(&app, &t, "saw the bridge armed", |d| {
+        d["safe_state"] == false
+    });
     app.signal_and_wait(libc::SIGKILL);
     dev.expect_line("watchdog: vented");
 }
