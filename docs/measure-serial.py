@@ -34,6 +34,7 @@ import tempfile
 import threading
 import time
 import queue
+import urllib.error
 
 from measure_common import CARPAL, Server, report  # beside this script
 from measure_host import command, commit, load, steal_ms, with_busy_loops
@@ -89,11 +90,19 @@ class Session(Server):
             "bounds": {"target": "error", "theta_max_deg": {"FE": 5, "AA": 5, "PS": 5},
                        "theta_v_max_deg_s": {"FE": 10, "AA": 10, "PS": 10}},
             "scheduled_for": "2026-12-12T10:00:00Z"})
-        self.call("POST", f"/sessions/{s['id']}/start")
+        # The link may have faulted while idle (a saturated machine): say so, clear it, start.
+        idle_fault = self.call("GET", "/device")["fault"]
+        if idle_fault:
+            self.call("POST", "/device/reset")
+        try:
+            self.call("POST", f"/sessions/{s['id']}/start")
+        except urllib.error.HTTPError as e:
+            return {"status": "not started", "reason": json.loads(e.read()).get("detail"),
+                    "idle_fault": idle_fault}
         while True:
             r = self.call("GET", f"/sessions/{s['id']}")
             if r["status"] != "running":
-                return r
+                return dict(r, idle_fault=idle_fault)
             time.sleep(0.5)
 
 
@@ -119,7 +128,9 @@ def serial_session(seconds):
         dev.stop()
         raise
     try:
-        before = srv.call("GET", "/device")["link"]
+        # Both windows open here: the host's counters as published after this call (not the
+        # start-up's), then the emulator's.
+        before = published_after(srv)["link"]
         emu_before = dev.stats()
         load0, steal0 = load(), steal_ms()
         s = srv.session(seconds)
@@ -132,6 +143,7 @@ def serial_session(seconds):
     d = {k: after[k] - before[k] for k in after}
     out = {
         "seconds": seconds,
+        "fault_before_start": s.get("idle_fault"),
         "load_before": load0,
         "load_after": load1,
         "steal_ms": steal1 - steal0,
@@ -164,14 +176,15 @@ def bench_serial(seconds):
     dev = Devsim()
     try:
         load0, steal0 = load(), steal_ms()
-        out = subprocess.run([CARPAL, "bench", "serial", "--port", dev.path,
-                              "--seconds", str(seconds)],
-                             check=True, capture_output=True, text=True).stdout
+        run = subprocess.run([CARPAL, "bench", "serial", "--port", dev.path,
+                              "--seconds", str(seconds)], capture_output=True, text=True)
         load1, steal1 = load(), steal_ms()
         emu = dev.stats()
     finally:
         dev.stop()
-    r = json.loads(out)
+    # A bench the link failed (`error: read: device timed out` on a saturated machine) is a
+    # result too.
+    r = json.loads(run.stdout) if run.returncode == 0 else {"error": run.stderr.strip()}
     r["load_before"], r["load_after"], r["steal_ms"] = load0, load1, steal1 - steal0
     if emu is not None:
         r["emulator"] = emu
@@ -246,7 +259,7 @@ def main():
     if not a.skip_sim:
         r["in_process_metrics"] = sim_session(a.seconds)
         m, s = r["serial_session"]["metrics"], r["in_process_metrics"]
-        if m:
+        if r["serial_session"]["status"] == "completed":
             r["rmse_serial_minus_in_process_deg"] = {
                 j: m[j]["rmse_deg"] - s[j]["rmse_deg"] for j in ("FE", "AA")}
     if not a.skip_bench:
