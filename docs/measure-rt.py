@@ -37,7 +37,7 @@ def main():
     ap.add_argument("--busy-seconds", type=int, default=30, help="0 skips the busy run")
     ap.add_argument("--out")
     a = ap.parse_args()
-    r = {"date": time.strftime("%Y-%m-%d %H:%M"), "commit": commit(),
+    r = {"date": time.strftime("%Y-%m-%d %H:%M"), "commit": commit(a.out),
          "command": command("docs/measure-rt.py"), "as_it_is": bench(a.seconds)}
     if a.busy_seconds:
         r["both_cores_busy"] = with_busy_loops(2, [CARPAL, "compare", "--group", "1"],

@@ -253,7 +253,7 @@ def main():
                     help="length of the pty delivery measurement; 0 skips it")
     ap.add_argument("--out")
     a = ap.parse_args()
-    r = {"date": time.strftime("%Y-%m-%d %H:%M"), "commit": commit(),
+    r = {"date": time.strftime("%Y-%m-%d %H:%M"), "commit": commit(a.out),
          "command": command("docs/measure-serial.py"),
          "serial_session": serial_session(a.seconds)}
     if not a.skip_sim:

@@ -21,13 +21,16 @@ def steal_ms():
     return int(cpu[8]) * 1000 // os.sysconf("SC_CLK_TCK")
 
 
-def commit():
-    """The checked-out commit, `+dirty` when tracked files have changes."""
+def commit(out=None):
+    """The checked-out commit, `+dirty` when tracked files other than `out` (the file the
+    figures go to, rewritten by the run before) have changes."""
     git = ["git", "-C", ROOT]
     head = subprocess.run(git + ["rev-parse", "--short", "HEAD"], capture_output=True,
                           text=True).stdout.strip()
-    dirty = subprocess.run(git + ["status", "--porcelain", "--untracked-files=no"],
-                           capture_output=True, text=True).stdout.strip()
+    changed = subprocess.run(git + ["status", "--porcelain", "--untracked-files=no"],
+                             capture_output=True, text=True).stdout.split("\n")
+    mine = out and os.path.relpath(os.path.abspath(out), ROOT)
+    dirty = [c for c in changed if c.strip() and c[3:] != mine]
     return head + ("+dirty" if dirty else "")
 
 
