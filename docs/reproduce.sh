@@ -1,5 +1,7 @@
 #!/usr/bin/env bash
-# Regenerates the tables and figures of docs/reproduction.md (about a minute on 2 cores).
+# Regenerates the tables and figures of docs/reproduction.md. Timed on the 2-core VM: once the
+# release build exists, 2.6 s of CPU, 7-9 s on the clock at load 10 (2026-12-15); the release
+# build from a clean target/ took 26 min at load 12 (8 min of CPU; fat LTO, one codegen unit).
 # Usage: docs/reproduce.sh [SEED]   (default 2026, the seed of every report)
 set -euo pipefail
 cd "$(dirname "$0")/.."
