@@ -326,10 +326,16 @@ impl Drop for Devsim {
 }
 
 #[test]
-fn bench_serial_against_the_emulator_reports_its_fields() {
+fn bench_serial_against_the_emulator_reports_its_fields_given_cpu_to_spare() {
     let dev = Devsim::start();
     let args = ["--round-trips", "50", "--seconds", "1"];
     let out = carpal(&[&["bench", "serial", "--port", &dev.1][..], &args].concat());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        !err.contains("device timed out"),
+        "the link was quiet for 90 ms: like tests/serial this needs a machine with CPU to spare \
+         (docs/device-protocol.md, 'What the serial tests need'): {err}"
+    );
     assert_success(&out);
     let v: serde_json::Value = serde_json::from_slice(&out.stdout).expect("one JSON object");
     let f = |k: &str| v[k].as_f64().unwrap_or_else(|| panic!("{k} in {v}"));

@@ -2,7 +2,9 @@
 //! serial:…`). They run on the wall clock, so they are a test binary of their own: cargo runs
 //! test binaries one after another, and these never share the CPU with the virtual-clock
 //! sessions of `tests/e2e`, which would starve the emulator's 1 kHz loop on a 2-core machine.
-//! Within this binary they also run one at a time.
+//! Within this binary they also run one at a time. Those of `serial::given_cpu_to_spare` need
+//! more: a machine whose other work leaves the kernel's tty worker a CPU (docs/device-protocol.md,
+//! "What the serial tests need").
 //!
 //! The binary counts allocations and frees per thread (`control/tests/common/counting_alloc.rs`,
 //! shared with `control/tests/no_alloc.rs`), so that the tests that drive a `SerialDevice` as

@@ -1,15 +1,8 @@
-//! The serial path end to end: `carpal devsim` serves the simulated robot on a pty, `carpal
-//! serve --device serial:…` drives it (wall clock, so these sessions take real time: they are
-//! kept short), and the emulator injects faults on request.
-//!
-//! What the sessions need from the machine: the kernel's tty worker, an ordinary SCHED_OTHER
-//! kworker, must hand the pty's bytes over within the link's 90 ms timeout. On a saturated
-//! machine it does not always (2 cores at load 10: a 15 s session faulted in each of two runs),
-//! and a session then faults `device timed out`, as it should. A session that faults so with no
-//! fault injected fails with [`NEEDS_CPU`] (docs/device-protocol.md, "What the serial tests
-//! need").
+//! The serial path end to end: `carpal devsim` serves the simulated robot on a pty and injects
+//! faults on request; `carpal serve --device serial:…` drives it in sessions on the wall clock
+//! ([`given_cpu_to_spare`]), and the tests below drive a [`SerialDevice`] as the control thread
+//! does, one period at a time.
 
-use crate::app::{App, spawn_app, spawn_with_clock};
 use carpal_control::plant::PlantParams;
 use carpal_server::device::serial::{Link, SerialConfig, SerialDevice};
 use carpal_server::device::{Device, DeviceError, DeviceMeasurement};
@@ -20,19 +13,8 @@ use std::process::{Child, ChildStdin, Command, Stdio};
 use std::sync::{Mutex, MutexGuard, mpsc};
 use std::time::{Duration, Instant};
 
-/// Why a session with no fault injected can end `device timed out`.
-const NEEDS_CPU: &str = "the link was quiet for 90 ms with no fault injected: this test needs \
-    a machine whose tty worker delivers the pty's bytes within 90 ms, which a saturated one does \
-    not (docs/device-protocol.md, 'What the serial tests need')";
-
-/// A session given no fault has `status`; one that ended `device timed out` instead fails with
-/// [`NEEDS_CPU`].
-fn assert_unfaulted(s: &Value, status: &str) {
-    if s["reason"] == "device timed out" {
-        panic!("{NEEDS_CPU}: {s}");
-    }
-    assert_eq!(s["status"], status, "{s}");
-}
+#[path = "sessions.rs"]
+mod given_cpu_to_spare;
 
 /// One wall-clock server and emulator at a time.
 static ONE_AT_A_TIME: Mutex<()> = Mutex::new(());
@@ -106,12 +88,6 @@ impl Devsim {
         let l = self.expect_line("ok: stats ");
         serde_json::from_str(&l["ok: stats ".len()..]).unwrap()
     }
-
-    fn server(&self) -> App {
-        let dir = tempfile::tempdir().unwrap().keep();
-        let device = format!("serial:{}", self.port.display());
-        spawn_with_clock(&dir.join("carpal.db"), "wall", &["--device", &device])
-    }
 }
 
 impl Drop for Devsim {
@@ -119,182 +95,6 @@ impl Drop for Devsim {
         let _ = self.child.kill();
         let _ = self.child.wait();
     }
-}
-
-/// Start a Group 1 session of `seconds`; returns (token, session id).
-fn start(app: &App, seconds: f64) -> (String, i64) {
-    let t = app.admin();
-    let patient = app.patient(&t, "P-SER");
-    let id = app.schedule(&t, patient, seconds);
-    app.post(&format!("/sessions/{id}/start"), Some(&t), &Value::Null)
-        .expect(200);
-    (t, id)
-}
-
-fn wait_samples(app: &App, t: &str, id: i64, n: i64) {
-    let t0 = Instant::now();
-    loop {
-        let s = app.get(&format!("/sessions/{id}"), Some(t)).expect(200);
-        if s["samples"].as_i64().unwrap() >= n {
-            return;
-        }
-        assert_unfaulted(&s, "running");
-        assert!(t0.elapsed() < Duration::from_secs(20), "{s}");
-        std::thread::sleep(Duration::from_millis(50));
-    }
-}
-
-/// Poll `GET /device` until `done` holds (20 s at most: only so that a broken counter fails the
-/// test instead of hanging it).
-fn wait_device(app: &App, t: &str, what: &str, done: impl Fn(&Value) -> bool) {
-    let t0 = Instant::now();
-    loop {
-        let d = app.get("/device", Some(t)).expect(200);
-        if done(&d) {
-            return;
-        }
-        assert!(t0.elapsed() < Duration::from_secs(20), "never {what}: {d}");
-        std::thread::sleep(Duration::from_millis(50));
-    }
-}
-
-/// A fault mid-session: the session ends faulted with `reason`, keeps its samples, and the
-/// robot is in its safe state.
-fn assert_faulted(app: &App, t: &str, id: i64, reason: &str) -> Value {
-    let s = app.wait_session(t, id, |s| s["status"] != "running");
-    assert_eq!(s["status"], "faulted", "{s}");
-    assert!(s["reason"].as_str().unwrap().contains(reason), "{s}");
-    let n = s["samples"].as_i64().unwrap();
-    assert!(n >= 1000, "{s}");
-    let csv = app.get(&format!("/sessions/{id}/samples.csv"), Some(t));
-    assert_eq!(csv.text.lines().count() as i64 - 1, n, "every sample kept");
-    let d = app.get("/device", Some(t)).expect(200);
-    assert_eq!(d["state"], "faulted", "{d}");
-    assert!(d["fault"].as_str().unwrap().contains(reason), "{d}");
-    s
-}
-
-#[test]
-fn a_group1_session_over_the_serial_path_matches_the_in_process_robot_given_cpu_to_spare() {
-    let _one = one_at_a_time();
-    let dev = Devsim::start();
-    let app = dev.server();
-    let d = app.get("/device", Some(&app.admin())).expect(200);
-    assert_eq!(
-        (d["mode"].as_str(), d["state"].as_str()),
-        (Some("serial"), Some("idle")),
-        "{d}"
-    );
-    let (t, id) = start(&app, 15.0);
-    let s = app.wait_session(&t, id, |s| s["status"] != "running");
-    assert_unfaulted(&s, "completed");
-    assert_eq!(s["samples"], 15_000);
-
-    // The same session on the in-process simulated robot.
-    let sim = spawn_app();
-    let (ts, sid) = start(&sim, 15.0);
-    let r = sim.wait_session(&ts, sid, |s| s["status"] == "completed");
-    for j in ["FE", "AA"] {
-        let (a, b) = (&s["metrics"][j], &r["metrics"][j]);
-        let rmse = (
-            a["rmse_deg"].as_f64().unwrap(),
-            b["rmse_deg"].as_f64().unwrap(),
-        );
-        let e_m = (
-            a["e_m_deg"].as_f64().unwrap(),
-            b["e_m_deg"].as_f64().unwrap(),
-        );
-        // Tolerance: the serial path adds up to a period of latency and quantises θ̇ to
-        // 0.1 deg/s; RMSE within 0.03 deg, e_m within 0.15 deg.
-        assert!(
-            (rmse.0 - rmse.1).abs() < 0.03,
-            "{j} RMSE serial {} vs in-process {}",
-            rmse.0,
-            rmse.1
-        );
-        assert!(
-            (e_m.0 - e_m.1).abs() < 0.15,
-            "{j} e_m serial {} vs in-process {}",
-            e_m.0,
-            e_m.1
-        );
-    }
-    let d = app.get("/device", Some(&t)).expect(200);
-    assert!(d["link"]["measurements"].as_u64().unwrap() > 10_000, "{d}");
-}
-
-#[test]
-fn corrupted_bytes_are_counted_and_the_session_goes_on() {
-    let _one = one_at_a_time();
-    let mut dev = Devsim::start();
-    let app = dev.server();
-    let (t, id) = start(&app, 4.0);
-    wait_samples(&app, &t, id, 1000);
-    dev.fault("corrupt 30");
-    let s = app.wait_session(&t, id, |s| s["status"] != "running");
-    assert_unfaulted(&s, "completed");
-    // GET /device publishes the link's counters once a second.
-    wait_device(&app, &t, "counted the 30 corrupted frames", |d| {
-        d["link"]["rejected"].as_u64() >= Some(30) && d["link"]["lost"].as_u64() >= Some(30)
-    });
-}
-
-#[test]
-fn a_frozen_sensor_faults_the_session_as_stale() {
-    let _one = one_at_a_time();
-    let mut dev = Devsim::start();
-    let app = dev.server();
-    let (t, id) = start(&app, 30.0);
-    wait_samples(&app, &t, id, 1000);
-    dev.fault("freeze");
-    assert_faulted(&app, &t, id, "no new sensor sample");
-}
-
-#[test]
-fn a_bridge_that_stops_answering_faults_the_session() {
-    let _one = one_at_a_time();
-    let mut dev = Devsim::start();
-    let app = dev.server();
-    let (t, id) = start(&app, 30.0);
-    wait_samples(&app, &t, id, 1000);
-    dev.fault("silence");
-    assert_faulted(&app, &t, id, "timed out");
-}
-
-#[test]
-fn a_port_that_disappears_faults_the_session_and_the_link_comes_back() {
-    let _one = one_at_a_time();
-    let mut dev = Devsim::start();
-    let app = dev.server();
-    let (t, id) = start(&app, 30.0);
-    wait_samples(&app, &t, id, 1000);
-    dev.fault("disappear");
-    assert_faulted(&app, &t, id, "disconnected");
-    dev.fault("reappear");
-    // The device reconnects by itself; a reset then clears the latched fault.
-    wait_device(&app, &t, "reconnected", |d| {
-        d["link"]["reconnects"].as_u64() >= Some(1)
-    });
-    let r = app
-        .post("/device/reset", Some(&t), &Value::Null)
-        .expect(200);
-    assert_eq!(r["state"], "idle", "{r}");
-}
-
-#[test]
-fn the_emulators_watchdog_vents_when_the_server_dies() {
-    let _one = one_at_a_time();
-    let dev = Devsim::start();
-    let mut app = dev.server();
-    let (t, id) = start(&app, 30.0);
-    // Killed once the bridge reports itself armed (not vented), not a second later: the less
-    // time on the wall clock, the less a loaded machine can end the session first.
-    wait_samples(&app, &t, id, 1);
-    wait_device(&app, &t, "saw the bridge armed", |d| {
-        d["safe_state"] == false
-    });
-    app.signal_and_wait(libc::SIGKILL);
-    dev.expect_line("watchdog: vented");
 }
 
 // The device itself, driven from the test's thread as the control thread drives it: one
@@ -364,8 +164,10 @@ fn open_and_measure(dev: &Devsim) -> SerialDevice {
 fn open_then_disappear(dev: &mut Devsim) -> SerialDevice {
     let mut d = open_and_measure(dev);
     dev.fault("disappear");
-    let r = run_until(&mut d, "noticed the port was gone", |_, r| r.is_err());
-    assert_eq!(r, Err(DeviceError::Disconnected));
+    // (A timeout may come first: a loaded machine's tty worker can hold the last frames.)
+    let _ = run_until(&mut d, "noticed the port was gone", |_, r| {
+        *r == Err(DeviceError::Disconnected)
+    });
     d
 }
 
@@ -480,12 +282,12 @@ fn measurements_the_bridge_drops_are_counted_as_lost() {
     let emulator = dev.stats();
     let lost = d.counters().lost;
     dev.fault("drop 25");
-    run_until(&mut d, "counted the 25 as lost", |d, _| {
+    let _ = run_until(&mut d, "counted the 25 as lost", |d, _| {
         d.counters().lost >= lost + 25
     });
     // The frames after the gap arrive and are used.
     let frames = d.counters().measurements;
-    run_until(&mut d, "measured after the gap", |d, r| {
+    let _ = run_until(&mut d, "measured after the gap", |d, r| {
         r.is_ok() && d.counters().measurements > frames + 10
     });
     let lost = d.counters().lost - lost;
@@ -505,6 +307,8 @@ fn quit_ends_the_emulator_and_the_host_sees_the_bridge_go() {
     dev.fault("quit");
     let status = dev.child.wait().unwrap();
     assert!(status.success(), "devsim ended with {status}");
-    let r = run_until(&mut d, "noticed the bridge was gone", |_, r| r.is_err());
-    assert_eq!(r, Err(DeviceError::Disconnected));
+    // (A timeout may come first: a loaded machine's tty worker can hold the last frames.)
+    let _ = run_until(&mut d, "noticed the bridge was gone", |_, r| {
+        *r == Err(DeviceError::Disconnected)
+    });
 }
