@@ -162,37 +162,34 @@ fn corrupted_bytes_are_counted_and_the_session_goes_on() {
     });
 }
 
-#[test]
-fn a_frozen_sensor_faults_the_session_as_stale() {
-    let _one = one_at_a_time();
+/// A 30 s session a second into its run, then `fault` from the emulator: the session must end
+/// faulted with `reason`. Returns the emulator, the server and the token, for what follows.
+fn fault_a_running_session(fault: &str, reason: &str) -> (Devsim, App, String) {
     let mut dev = Devsim::start();
     let app = server(&dev);
     let (t, id) = start(&app, 30.0);
     wait_samples(&app, &t, id, 1000);
-    dev.fault("freeze");
-    assert_faulted(&app, &t, id, "no new sensor sample");
+    dev.fault(fault);
+    assert_faulted(&app, &t, id, reason);
+    (dev, app, t)
+}
+
+#[test]
+fn a_frozen_sensor_faults_the_session_as_stale() {
+    let _one = one_at_a_time();
+    fault_a_running_session("freeze", "no new sensor sample");
 }
 
 #[test]
 fn a_bridge_that_stops_answering_faults_the_session() {
     let _one = one_at_a_time();
-    let mut dev = Devsim::start();
-    let app = server(&dev);
-    let (t, id) = start(&app, 30.0);
-    wait_samples(&app, &t, id, 1000);
-    dev.fault("silence");
-    assert_faulted(&app, &t, id, "timed out");
+    fault_a_running_session("silence", "timed out");
 }
 
 #[test]
 fn a_port_that_disappears_faults_the_session_and_the_link_comes_back() {
     let _one = one_at_a_time();
-    let mut dev = Devsim::start();
-    let app = server(&dev);
-    let (t, id) = start(&app, 30.0);
-    wait_samples(&app, &t, id, 1000);
-    dev.fault("disappear");
-    assert_faulted(&app, &t, id, "disconnected");
+    let (mut dev, app, t) = fault_a_running_session("disappear", "disconnected");
     dev.fault("reappear");
     // The device reconnects by itself; a reset then clears the latched fault.
     wait_device(&app, &t, "reconnected", |d| {
