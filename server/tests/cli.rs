@@ -293,7 +293,8 @@ fn tune_prints_and_saves_the_gains_and_gives_the_same_file_again() {
     assert_clear_error(&run, "budget");
 }
 
-/// `carpal devsim --pty` (killed when dropped) and the path of its pty.
+/// `carpal devsim --pty` (killed when dropped) and the path of its pty. Its stdout stays open
+/// (in the child), so that a later line of the emulator's finds a pipe to go to.
 struct Devsim(std::process::Child, String);
 
 impl Devsim {
@@ -306,7 +307,7 @@ impl Devsim {
             .spawn()
             .expect("devsim starts");
         let mut first = String::new();
-        std::io::BufReader::new(child.stdout.take().unwrap())
+        std::io::BufReader::new(child.stdout.as_mut().unwrap())
             .read_line(&mut first)
             .unwrap();
         let path = first
