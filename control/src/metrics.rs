@@ -217,6 +217,189 @@ pub fn joint_metrics(cfg: &MetricsConfig, tr: &JointTrace) -> JointMetrics {
     }
 }
 
+/// The indices, in order, of the samples greater than every later sample (right-to-left
+/// maxima), with their |e1| (non-finite as +∞). For any threshold, the last sample outside it
+/// is the last entry outside it: an entry's every successor is smaller, so the last sample
+/// over a threshold is always one of them. Holds as many entries as the error has "records
+/// from the right" (at most the window's length; a decaying error keeps them all).
+#[derive(Clone, Debug, Default)]
+struct LastAbove {
+    entries: Vec<(usize, f64)>,
+}
+
+impl LastAbove {
+    fn push(&mut self, k: usize, v: f64) {
+        while self.entries.last().is_some_and(|&(_, w)| w <= v) {
+            self.entries.pop();
+        }
+        self.entries.push((k, v));
+    }
+
+    /// The last index whose value is outside the band (see [`outside_band`]).
+    fn last_outside(&self, band: f64) -> Option<usize> {
+        // Values fall along the entries; find the last one outside.
+        let n = self
+            .entries
+            .partition_point(|&(_, v)| v.is_infinite() || v > band);
+        n.checked_sub(1).map(|i| self.entries[i].0)
+    }
+}
+
+/// [`joint_metrics`] computed sample by sample, holding no trace: bit for bit the same
+/// result (a test holds them equal). Memory: the right-to-left maxima of |e1| before the
+/// steady window and in the recovery window, at most their lengths (10 s and 5 s of samples
+/// with the paper's windows), whatever the run's length.
+#[derive(Clone, Debug)]
+pub struct OnlineMetrics {
+    cfg: MetricsConfig,
+    joint: usize,
+    k: usize,
+    k_em: usize,
+    k_ss: usize,
+    excluded: Option<(usize, usize)>,
+    recovery: Option<(usize, usize)>,
+    e_m: f64,
+    sum_sq: f64,
+    steady_n: usize,
+    band: f64,
+    /// Samples before the steady window that may end up outside the band.
+    before_steady: LastAbove,
+    /// The last non-finite sample in the steady window (never inside the band).
+    last_bad_steady: Option<usize>,
+    in_recovery: LastAbove,
+    recovery_max: f64,
+    entries: u32,
+    violating: u64,
+    was_violating: bool,
+    max_u: f64,
+}
+
+impl OnlineMetrics {
+    /// An accumulator for joint `joint` under `cfg` (which should pass
+    /// [`MetricsConfig::validate`]).
+    pub fn new(cfg: &MetricsConfig, joint: Joint) -> Self {
+        let dt = cfg.dt_s;
+        OnlineMetrics {
+            cfg: *cfg,
+            joint: joint.index(),
+            k: 0,
+            k_em: index_at(cfg.e_m_window_s, dt),
+            k_ss: index_at(cfg.steady_from_s, dt),
+            excluded: cfg.pulse_window_s.map(|(start, end)| {
+                (
+                    index_at(start, dt),
+                    index_at(end + cfg.recovery_allowance_s, dt),
+                )
+            }),
+            recovery: cfg
+                .pulse_window_s
+                .map(|(start, _)| (index_at(start, dt), index_at(start + RECOVERY_WINDOW_S, dt))),
+            e_m: 0.0,
+            sum_sq: 0.0,
+            steady_n: 0,
+            band: 0.0,
+            before_steady: LastAbove::default(),
+            last_bad_steady: None,
+            in_recovery: LastAbove::default(),
+            recovery_max: 0.0,
+            entries: 0,
+            violating: 0,
+            was_violating: false,
+            max_u: 0.0,
+        }
+    }
+
+    /// Add the next sample: e1, e2 (deg, deg/s), θ, θ̇ (deg, deg/s) and u (bar).
+    #[inline]
+    pub fn push(
+        &mut self,
+        e1_deg: f64,
+        e2_deg_s: f64,
+        theta_deg: f64,
+        omega_deg_s: f64,
+        u_bar: f64,
+    ) {
+        let k = self.k;
+        self.k += 1;
+        let a = abs_err(e1_deg);
+        if k < self.k_em {
+            self.e_m = self.e_m.max(a);
+        }
+        let excluded = self.excluded.is_some_and(|(k0, k1)| k >= k0 && k < k1);
+        if k >= self.k_ss {
+            self.sum_sq += a * a;
+            self.steady_n += 1;
+            if !excluded {
+                self.band = self.band.max(a);
+                if !e1_deg.is_finite() {
+                    self.last_bad_steady = Some(k);
+                }
+            }
+        } else if !excluded {
+            self.before_steady.push(k, a);
+        }
+        if let Some((k0, k1)) = self.recovery
+            && k >= k0
+            && k < k1
+        {
+            self.in_recovery.push(k, a);
+            self.recovery_max = self.recovery_max.max(a);
+        }
+        let j = self.joint;
+        let b = &self.cfg.bounds;
+        let (x, v) = match b.target {
+            BoundTarget::Error => (e1_deg, e2_deg_s),
+            BoundTarget::State => (theta_deg, omega_deg_s),
+        };
+        let violating = abs_err(x) >= b.theta_max_deg[j] || abs_err(v) >= b.theta_v_max_deg_s[j];
+        if violating {
+            self.violating += 1;
+            if !self.was_violating {
+                self.entries = self.entries.saturating_add(1);
+            }
+        }
+        self.was_violating = violating;
+        self.max_u = self.max_u.max(abs_err(u_bar));
+    }
+
+    /// The metrics of the samples pushed so far.
+    pub fn finish(&self) -> JointMetrics {
+        let dt = self.cfg.dt_s;
+        let n = self.k;
+        let band = self.band;
+        let rmse_deg = if self.steady_n == 0 {
+            0.0
+        } else {
+            (self.sum_sq / self.steady_n as f64).sqrt()
+        };
+        let t_s_s = self
+            .last_bad_steady
+            .or_else(|| self.before_steady.last_outside(band))
+            .map_or(0.0, |k| (k + 1) as f64 * dt);
+        let (recovery_s, pulse_max_dev_deg) = match (self.cfg.pulse_window_s, self.recovery) {
+            (Some((start, _)), Some((k0, _))) if k0 < n => {
+                let recovery = self
+                    .in_recovery
+                    .last_outside(band)
+                    .map_or(0.0, |k| ((k + 1) as f64 * dt - start).max(0.0));
+                (Some(recovery), Some(self.recovery_max))
+            }
+            _ => (None, None),
+        };
+        JointMetrics {
+            e_m_deg: self.e_m,
+            t_s_s,
+            rmse_deg,
+            band_deg: band,
+            violations: self.entries,
+            violation_time_s: self.violating as f64 * dt,
+            max_abs_u_bar: self.max_u,
+            recovery_s,
+            pulse_max_dev_deg,
+        }
+    }
+}
+
 /// (number of entries into violation, number of violating samples).
 fn count_violations(bounds: &Bounds, tr: &JointTrace) -> (u32, u64) {
     let j = tr.joint.index();
@@ -592,6 +775,42 @@ mod tests {
                     prop_assert!(p.pulse_max_dev_deg.unwrap() >= 0.0);
                 }
             }
+        }
+
+        /// The online accumulator gives the batch metrics bit for bit, non-finite samples,
+        /// pulses and both bound targets included.
+        #[test]
+        fn online_metrics_equal_the_batch_metrics(
+            e1 in prop::collection::vec(prop_oneof![
+                20 => -8.0f64..8.0,
+                1 => Just(f64::NAN),
+                1 => Just(f64::INFINITY),
+            ], 0..4000),
+            dt in prop::sample::select(vec![1e-3, 5e-3, 1e-2]),
+            pulse_start in 0.0f64..30.0,
+            with_pulse in any::<bool>(),
+            state in any::<bool>(),
+        ) {
+            let n = e1.len();
+            let mut o = Owned::from_e1(e1);
+            o.e2 = signal(n, dt, |t| 12.0 * (3.0 * t).sin());
+            o.theta = signal(n, dt, |t| 6.0 * (0.7 * t).cos());
+            o.omega = signal(n, dt, |t| 11.0 * (2.0 * t).sin());
+            o.u = signal(n, dt, |t| 2.0 * (5.0 * t).sin());
+            let bounds = Bounds {
+                target: if state { BoundTarget::State } else { BoundTarget::Error },
+                ..Bounds::PAPER
+            };
+            let pulse = with_pulse.then_some((pulse_start, pulse_start + 1.0));
+            let cfg = MetricsConfig::paper(dt, pulse, bounds);
+            let batch = joint_metrics(&cfg, &o.trace(Joint::AA));
+            let mut online = OnlineMetrics::new(&cfg, Joint::AA);
+            for k in 0..n {
+                online.push(o.e1[k], o.e2[k], o.theta[k], o.omega[k], o.u[k]);
+            }
+            let got = online.finish();
+            // Compare bits (NaN never appears; infinities compare equal).
+            prop_assert_eq!(format!("{got:?}"), format!("{batch:?}"));
         }
     }
 }

@@ -96,6 +96,29 @@ pub struct HysteresisParams {
     pub play_weights: [f64; PLAYS],
     /// Play half-widths ri (bar).
     pub play_half_width_bar: [f64; PLAYS],
+    /// Asymmetry a of the loop, in [0, 1): each play lags a rising pressure by ri·(1 + a) and
+    /// a falling one by ri·(1 − a), so the ascending and descending branches differ (0 =
+    /// symmetric, the Prandtl–Ishlinskii operator).
+    #[serde(default)]
+    pub asymmetry: f64,
+    /// Rate dependence g (s/bar): every half-width is scaled by 1 + g·|dP/dt| with dP/dt in
+    /// bar/s, so faster pressure changes open wider loops (0 = rate-independent).
+    #[serde(default)]
+    pub rate_gain_s_per_bar: f64,
+}
+
+/// The compressed-air supply sags while the muscles fill: every bar of pressure rise in any
+/// muscle lowers the valves' upper limit by `sag_bar_per_bar` bar, recovering with
+/// `recovery_tau_s`.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SupplySagParams {
+    /// Supply drop per bar of summed pressure rise (bar/bar).
+    pub sag_bar_per_bar: f64,
+    /// Time constant of the supply's recovery (s).
+    pub recovery_tau_s: f64,
+    /// Largest drop (bar).
+    pub max_sag_bar: f64,
 }
 
 /// Slow creep and drift of the contractile force: F(P)·(1 − amp·(1 − e^(−t/τ))).
@@ -148,6 +171,13 @@ pub struct PlantParams {
     pub dt_s: f64,
     /// Integration sub-steps per sampling period.
     pub substeps: u32,
+    /// Supply-pressure sag; `None` = an ideal supply.
+    #[serde(default)]
+    pub supply_sag: Option<SupplySagParams>,
+    /// The calibration error of the controllers' input gain per joint: they are given
+    /// M*·(1 + error) instead of the plant's M* (0 = a perfect calibration).
+    #[serde(default)]
+    pub m_star_calibration_error: PerJoint<f64>,
 }
 
 /// Named plant presets.
@@ -159,6 +189,9 @@ pub enum Preset {
     Ideal,
     /// The plausible Festo DMSP-5 wrist with every non-ideality at its nominal size.
     Nominal,
+    /// The wrist as a clinic would meet it: wider, asymmetric and rate-dependent hysteresis,
+    /// a 25 ms valve dead time, supply sag, slow force drift and a mis-calibrated M*.
+    Clinical,
 }
 
 impl Preset {
@@ -167,16 +200,16 @@ impl Preset {
         match self {
             Preset::Ideal => "ideal",
             Preset::Nominal => "nominal",
+            Preset::Clinical => "clinical",
         }
     }
 
-    /// Parse `ideal` or `nominal`.
+    /// Every preset.
+    pub const ALL: [Preset; 3] = [Preset::Ideal, Preset::Nominal, Preset::Clinical];
+
+    /// Parse a preset's name.
     pub fn parse(s: &str) -> Option<Self> {
-        match s {
-            "ideal" => Some(Preset::Ideal),
-            "nominal" => Some(Preset::Nominal),
-            _ => None,
-        }
+        Self::ALL.into_iter().find(|p| p.name() == s)
     }
 
     /// The preset's parameters.
@@ -184,6 +217,7 @@ impl Preset {
         match self {
             Preset::Ideal => PlantParams::ideal(),
             Preset::Nominal => PlantParams::nominal(),
+            Preset::Clinical => PlantParams::clinical(),
         }
     }
 }
@@ -231,6 +265,8 @@ impl PlantParams {
                 linear_weight: 0.4,
                 play_weights: [0.2, 0.2, 0.2],
                 play_half_width_bar: [0.15, 0.3, 0.45],
+                asymmetry: 0.0,
+                rate_gain_s_per_bar: 0.0,
             }),
             creep: Some(CreepParams {
                 amplitude: 0.03,
@@ -247,7 +283,34 @@ impl PlantParams {
             },
             dt_s: 0.001,
             substeps: 2,
+            supply_sag: None,
+            m_star_calibration_error: [0.0; JOINTS],
         }
+    }
+
+    /// The nominal wrist with the non-idealities at the size published for small pneumatic
+    /// muscles and clinical rigs (docs/plant.md, "The clinical preset").
+    pub fn clinical() -> Self {
+        let mut p = Self::nominal();
+        p.valve.delay_s = 0.025;
+        p.hysteresis = Some(HysteresisParams {
+            linear_weight: 0.3,
+            play_weights: [0.2, 0.25, 0.25],
+            play_half_width_bar: [0.2, 0.4, 0.6],
+            asymmetry: 0.3,
+            rate_gain_s_per_bar: 0.05,
+        });
+        p.creep = Some(CreepParams {
+            amplitude: 0.08,
+            tau_s: 600.0,
+        });
+        p.supply_sag = Some(SupplySagParams {
+            sag_bar_per_bar: 0.05,
+            recovery_tau_s: 1.0,
+            max_sag_bar: 1.0,
+        });
+        p.m_star_calibration_error = [0.15, -0.1, 0.1];
+        p
     }
 
     /// The muscle model alone, with a perfect sensor sampled every period.
@@ -284,6 +347,25 @@ impl PlantParams {
     /// controller uses (paper eq 11).
     pub fn m_star_deg_s2_per_bar(&self) -> PerJoint<f64> {
         std::array::from_fn(|j| self.rho1_nm_per_bar(j) / self.joints[j].inertia_kg_m2 / DEG)
+    }
+
+    /// The input gain the controllers are given (deg/s² per bar): M* with the calibration
+    /// error of [`PlantParams::m_star_calibration_error`].
+    pub fn calibrated_m_star_deg_s2_per_bar(&self) -> PerJoint<f64> {
+        let m = self.m_star_deg_s2_per_bar();
+        std::array::from_fn(|j| m[j] * (1.0 + self.m_star_calibration_error[j]))
+    }
+
+    /// A copy without the built-in patient terms (passive wrist, spasticity), for runs where
+    /// a [`crate::patient::Patient`] supplies the patient's torques instead.
+    pub fn without_builtin_patient(&self) -> Self {
+        let mut p = *self;
+        for j in &mut p.joints {
+            j.patient_k_nm_per_rad = 0.0;
+            j.patient_c_nms_per_rad = 0.0;
+            j.spasticity_c_nms_per_rad = 0.0;
+        }
+        p
     }
 
     /// Nominal pressures P0 (bar).
@@ -338,6 +420,56 @@ impl PlantParams {
         if self.valve.p_max_bar <= self.valve.p_min_bar {
             return Err("plant: valve.p_max_bar must exceed valve.p_min_bar".into());
         }
+        self.validate_clinical_terms()
+    }
+
+    /// The fields the `clinical` preset added: hysteresis shape, supply sag, calibration.
+    fn validate_clinical_terms(&self) -> Result<(), String> {
+        if let Some(h) = &self.hysteresis {
+            if !(h.asymmetry.is_finite() && (0.0..1.0).contains(&h.asymmetry)) {
+                return Err(format!(
+                    "plant: hysteresis.asymmetry must be in [0, 1), got {}",
+                    h.asymmetry
+                ));
+            }
+            if !(h.rate_gain_s_per_bar.is_finite() && h.rate_gain_s_per_bar >= 0.0) {
+                return Err(format!(
+                    "plant: hysteresis.rate_gain_s_per_bar must be finite and >= 0, got {}",
+                    h.rate_gain_s_per_bar
+                ));
+            }
+        }
+        if let Some(s) = &self.supply_sag {
+            for (name, v) in [
+                ("supply_sag.sag_bar_per_bar", s.sag_bar_per_bar),
+                ("supply_sag.max_sag_bar", s.max_sag_bar),
+            ] {
+                if !(v.is_finite() && v >= 0.0) {
+                    return Err(format!("plant: {name} must be finite and >= 0, got {v}"));
+                }
+            }
+            if !(s.recovery_tau_s.is_finite() && s.recovery_tau_s > 0.0) {
+                return Err(format!(
+                    "plant: supply_sag.recovery_tau_s must be finite and > 0, got {}",
+                    s.recovery_tau_s
+                ));
+            }
+            let span = self.valve.p_max_bar - self.valve.p_min_bar;
+            if s.max_sag_bar >= span {
+                return Err(format!(
+                    "plant: supply_sag.max_sag_bar must be < the valve range ({span} bar), got {}",
+                    s.max_sag_bar
+                ));
+            }
+        }
+        for (j, e) in self.m_star_calibration_error.iter().enumerate() {
+            if !(e.is_finite() && *e > -0.9 && *e < 10.0) {
+                return Err(format!(
+                    "plant: m_star_calibration_error[{j}] ({}) must be in (-0.9, 10), got {e}",
+                    crate::Joint::ALL[j].name()
+                ));
+            }
+        }
         Ok(())
     }
 }
@@ -358,19 +490,28 @@ pub struct JointState {
 #[derive(Clone, Copy, Debug, Default)]
 struct Hysteresis {
     plays: [f64; PLAYS],
+    /// The pressure of the last call (bar), for the rate.
+    last_bar: f64,
 }
 
 impl Hysteresis {
     fn new(p: f64) -> Self {
-        Self { plays: [p; PLAYS] }
+        Self {
+            plays: [p; PLAYS],
+            last_bar: p,
+        }
     }
 
-    fn apply(&mut self, hp: &HysteresisParams, p: f64) -> f64 {
+    /// The effective pressure for pressure `p` (bar), `dt_s` after the last call.
+    fn apply(&mut self, hp: &HysteresisParams, p: f64, dt_s: f64) -> f64 {
+        let scale = 1.0 + hp.rate_gain_s_per_bar * ((p - self.last_bar) / dt_s).abs();
+        self.last_bar = p;
+        let (up, down) = (scale * (1.0 + hp.asymmetry), scale * (1.0 - hp.asymmetry));
         let mut out = hp.linear_weight * p;
         for i in 0..PLAYS {
             let r = hp.play_half_width_bar[i];
             let y = &mut self.plays[i];
-            *y = y.clamp(p - r, p + r);
+            *y = y.clamp(p - r * up, p + r * down);
             out += hp.play_weights[i] * *y;
         }
         out
@@ -398,6 +539,8 @@ pub struct Plant {
     imu_every: u64,
     /// 1 − e^(−dt/τ) of the pressure lag.
     lag: f64,
+    /// The supply's present drop (bar).
+    sag_bar: f64,
     measurement: Measurement,
     imu_samples: u64,
     vented: bool,
@@ -430,6 +573,7 @@ impl Plant {
             } else {
                 1.0
             },
+            sag_bar: 0.0,
             measurement: Measurement::default(),
             imu_samples: 0,
             vented: false,
@@ -493,6 +637,17 @@ impl Plant {
     /// Advance one sampling period with the command `dp_bar` (ΔP per joint) and the external
     /// disturbance `d_l_bar` (input units, eq 10), then sample the IMU.
     pub fn step(&mut self, dp_bar: &PerJoint<f64>, d_l_bar: &PerJoint<f64>) {
+        self.step_with_torque(dp_bar, d_l_bar, &[0.0; JOINTS]);
+    }
+
+    /// [`Plant::step`] with an external torque on each joint held over the period (N·m,
+    /// positive in the +θ direction): the patient's.
+    pub fn step_with_torque(
+        &mut self,
+        dp_bar: &PerJoint<f64>,
+        d_l_bar: &PerJoint<f64>,
+        external_nm: &PerJoint<f64>,
+    ) {
         let p = self.p;
         // Valve command through the transport delay.
         let slot = (self.step as usize) % MAX_DELAY_STEPS;
@@ -506,6 +661,7 @@ impl Plant {
         // The pressures are updated in locals and stored once: reading them back from
         // `self` right after the per-joint stores stalled on store forwarding.
         let (mut pa, mut pb) = (self.pa, self.pb);
+        let (lo, hi) = (p.valve.p_min_bar, p.valve.p_max_bar - self.sag_bar);
         for j in 0..JOINTS {
             let (ca, cb) = if self.vented {
                 (p.valve.p_min_bar, p.valve.p_min_bar)
@@ -513,9 +669,16 @@ impl Plant {
                 let p0 = p.joints[j].p0_bar;
                 (p0 + delayed[j], p0 - delayed[j])
             };
-            let (lo, hi) = (p.valve.p_min_bar, p.valve.p_max_bar);
             pa[j] += lag * (ca.clamp(lo, hi) - pa[j]);
             pb[j] += lag * (cb.clamp(lo, hi) - pb[j]);
+        }
+        if let Some(sag) = &p.supply_sag {
+            let rise: f64 = (0..JOINTS)
+                .map(|j| (pa[j] - self.pa[j]).max(0.0) + (pb[j] - self.pb[j]).max(0.0))
+                .sum();
+            let recover = (-p.dt_s / sag.recovery_tau_s).exp();
+            self.sag_bar =
+                (self.sag_bar * recover + sag.sag_bar_per_bar * rise).min(sag.max_sag_bar);
         }
         (self.pa, self.pb) = (pa, pb);
         // Effective pressures through the hysteresis operator, and creep.
@@ -523,8 +686,8 @@ impl Plant {
         let mut pe_b = pb;
         if let Some(h) = &p.hysteresis {
             for j in 0..JOINTS {
-                pe_a[j] = self.hyst_a[j].apply(h, pa[j]);
-                pe_b[j] = self.hyst_b[j].apply(h, pb[j]);
+                pe_a[j] = self.hyst_a[j].apply(h, pa[j], p.dt_s);
+                pe_b[j] = self.hyst_b[j].apply(h, pb[j], p.dt_s);
             }
         }
         let t = self.time_s();
@@ -544,7 +707,7 @@ impl Plant {
             for (j, &tq) in coupled.iter().enumerate() {
                 let jp = &p.joints[j];
                 let (th, om) = (self.theta[j], self.omega[j]);
-                let mut torque = tq
+                let mut torque = tq + external_nm[j]
                     - jp.mgl_nm * th.sin()
                     - jp.patient_k_nm_per_rad * th
                     - jp.patient_c_nms_per_rad * om;
@@ -752,12 +915,153 @@ mod tests {
         assert_ne!(run(5), run(6));
     }
 
+    /// Effective pressure on the rising and falling branch at the loop's centre pressure,
+    /// for a sine of `freq_hz` around 3 bar through the operator alone.
+    fn branches_at_centre(h: &HysteresisParams, freq_hz: f64) -> (f64, f64) {
+        let dt = 1e-3;
+        let mut op = Hysteresis::new(3.0);
+        let (mut rising, mut falling) = (f64::NAN, f64::NAN);
+        let period = (1.0 / freq_hz / dt).round() as usize;
+        for k in 0..3 * period {
+            let ph = 2.0 * std::f64::consts::PI * freq_hz * k as f64 * dt;
+            let out = op.apply(h, 3.0 + 1.5 * ph.sin(), dt);
+            // Crossing the centre in the last period: rising at phase 0, falling at π.
+            if k >= 2 * period {
+                let i = k - 2 * period;
+                if i == 0 {
+                    rising = out;
+                } else if i == period / 2 {
+                    falling = out;
+                }
+            }
+        }
+        (rising, falling)
+    }
+
+    #[test]
+    fn the_clinical_loop_is_wider_asymmetric_and_opens_with_rate() {
+        let clinical = PlantParams::clinical().hysteresis.unwrap();
+        let nominal = PlantParams::nominal().hysteresis.unwrap();
+        let width = |h: &HysteresisParams, f| {
+            let (r, d) = branches_at_centre(h, f);
+            d - r
+        };
+        // Nominal: 2·Σγr = 0.36 bar, the same at 0.05 and 0.5 Hz.
+        let (w_slow, w_fast) = (width(&nominal, 0.05), width(&nominal, 0.5));
+        assert!((w_slow - 0.36).abs() < 1e-9 && (w_fast - 0.36).abs() < 1e-9);
+        // Clinical: 2·Σγr = 0.58 bar when slow (the published 0.5–0.7 bar), wider when fast.
+        let (c_slow, c_fast) = (width(&clinical, 0.05), width(&clinical, 0.5));
+        assert!((0.5..0.7).contains(&c_slow), "slow loop {c_slow} bar");
+        assert!(
+            c_fast > c_slow * 1.1,
+            "fast loop {c_fast} against {c_slow} bar"
+        );
+        // Asymmetric: the loop's middle sits below the input by a·Σγr (slow).
+        let (r, d) = branches_at_centre(&clinical, 0.05);
+        let offset = (r + d) / 2.0 - 3.0;
+        let sum: f64 = (0..PLAYS)
+            .map(|i| clinical.play_weights[i] * clinical.play_half_width_bar[i])
+            .sum();
+        assert!(
+            (offset + clinical.asymmetry * sum).abs() < 0.01,
+            "offset {offset} bar"
+        );
+        let (rn, dn) = branches_at_centre(&nominal, 0.05);
+        assert!(((rn + dn) / 2.0 - 3.0).abs() < 1e-9);
+    }
+
+    #[test]
+    fn the_supply_sags_while_the_muscles_fill_and_recovers() {
+        let mut params = PlantParams::clinical();
+        params.valve.delay_s = 0.0;
+        let mut p = Plant::new(params, 1);
+        // A step of +3 bar on every agonist: the sag caps the pressure below 6 bar at first.
+        p.step(&[2.9; JOINTS], &[0.0; JOINTS]);
+        assert!(p.sag_bar > 0.0);
+        let sag = params.supply_sag.unwrap();
+        assert!(p.sag_bar <= sag.max_sag_bar);
+        settle(&mut p, [0.0; JOINTS], 10.0 * sag.recovery_tau_s);
+        assert!(p.sag_bar < 1e-3, "sag {} bar after recovery", p.sag_bar);
+        let mut ideal = Plant::new(PlantParams::nominal(), 1);
+        settle(&mut ideal, [2.9; JOINTS], 0.5);
+        assert_eq!(ideal.sag_bar, 0.0);
+    }
+
+    #[test]
+    fn the_controllers_m_star_carries_the_calibration_error() {
+        let p = PlantParams::clinical();
+        let (truth, given) = (
+            p.m_star_deg_s2_per_bar(),
+            p.calibrated_m_star_deg_s2_per_bar(),
+        );
+        for j in 0..JOINTS {
+            let want = truth[j] * (1.0 + p.m_star_calibration_error[j]);
+            assert!((given[j] - want).abs() < 1e-9 * want);
+            assert_ne!(given[j], truth[j]);
+        }
+        let n = PlantParams::nominal();
+        assert_eq!(
+            n.m_star_deg_s2_per_bar(),
+            n.calibrated_m_star_deg_s2_per_bar()
+        );
+    }
+
+    #[test]
+    fn an_external_torque_turns_the_joint_its_way() {
+        let mut p = Plant::new(PlantParams::nominal(), 1);
+        for _ in 0..2000 {
+            p.step_with_torque(&[0.0; JOINTS], &[0.0; JOINTS], &[0.3, -0.3, 0.0]);
+        }
+        let th = p.theta_deg();
+        assert!(th[0] > 2.0 && th[1] < -2.0, "{th:?}");
+        assert!(th[2].abs() < 0.5);
+    }
+
     #[test]
     fn presets_validate() {
         assert!(PlantParams::nominal().validate().is_ok());
         assert!(PlantParams::ideal().validate().is_ok());
+        assert!(PlantParams::clinical().validate().is_ok());
         let mut p = PlantParams::nominal();
         p.joints[1].inertia_kg_m2 = -1.0;
         assert!(p.validate().unwrap_err().contains("inertia"));
+        let bad = |f: &dyn Fn(&mut PlantParams), field: &str| {
+            let mut p = PlantParams::clinical();
+            f(&mut p);
+            let e = p.validate().unwrap_err();
+            assert!(e.contains(field), "{field}: {e}");
+        };
+        bad(
+            &|p| p.hysteresis.as_mut().unwrap().asymmetry = 1.0,
+            "asymmetry",
+        );
+        bad(
+            &|p| p.hysteresis.as_mut().unwrap().asymmetry = f64::NAN,
+            "asymmetry",
+        );
+        bad(
+            &|p| p.hysteresis.as_mut().unwrap().rate_gain_s_per_bar = -0.1,
+            "rate_gain",
+        );
+        bad(
+            &|p| p.supply_sag.as_mut().unwrap().sag_bar_per_bar = f64::INFINITY,
+            "sag_bar_per_bar",
+        );
+        bad(
+            &|p| p.supply_sag.as_mut().unwrap().recovery_tau_s = 0.0,
+            "recovery_tau_s",
+        );
+        bad(
+            &|p| p.supply_sag.as_mut().unwrap().max_sag_bar = 6.0,
+            "max_sag_bar",
+        );
+        bad(
+            &|p| p.m_star_calibration_error[1] = -0.95,
+            "m_star_calibration_error[1] (AA)",
+        );
+        bad(
+            &|p| p.m_star_calibration_error[2] = f64::NAN,
+            "m_star_calibration_error[2]",
+        );
     }
 }

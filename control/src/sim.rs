@@ -5,8 +5,10 @@
 //! u_k and d_L(t_k). Errors and metrics use the measured angle (what the hardware would see),
 //! so simulated and real sessions are scored alike.
 
-use crate::joint::{Bounds, Controller, InputLimits, JOINTS, LoopSetup, PerJoint};
-use crate::metrics::{JointMetrics, JointTrace, MetricsConfig, joint_metrics};
+use crate::joint::{
+    Bounds, Command, Controller, InputLimits, JOINTS, LoopSetup, Measurement, PerJoint, Reference,
+};
+use crate::metrics::{JointMetrics, JointTrace, MetricsConfig, OnlineMetrics, joint_metrics};
 use crate::plant::{Plant, PlantParams};
 use crate::trajectory::{Disturbance, Trajectory};
 
@@ -51,7 +53,7 @@ impl SimConfig {
     pub fn loop_setup(&self) -> LoopSetup {
         LoopSetup {
             dt_s: self.plant.dt_s,
-            m_star_deg_s2_per_bar: self.plant.m_star_deg_s2_per_bar(),
+            m_star_deg_s2_per_bar: self.plant.calibrated_m_star_deg_s2_per_bar(),
             limits: InputLimits::from_p0(
                 self.plant.p0_bar(),
                 self.plant.valve.p_min_bar,
@@ -193,10 +195,105 @@ fn columns_mut<T>(data: &mut [T], n: usize) -> PerJoint<[&mut [T]; SIGNALS]> {
     })
 }
 
+/// What one period of a run hands to its recorder.
+#[derive(Clone, Copy, Debug)]
+pub struct Period {
+    /// Index of the period; t = k·dt.
+    pub k: usize,
+    /// The IMU sample the controller saw.
+    pub y: Measurement,
+    /// The reference.
+    pub r: Reference,
+    /// The controller's command.
+    pub c: Command,
+    /// The true joint angles (deg).
+    pub truth_deg: PerJoint<f64>,
+}
+
+/// Run the loop for the experiment's length and hand every period to `record`.
+pub fn drive(cfg: &SimConfig, controller: &mut impl Controller, mut record: impl FnMut(&Period)) {
+    let mut plant = Plant::new(cfg.plant, cfg.seed);
+    let dt = cfg.plant.dt_s;
+    for k in 0..cfg.steps() {
+        let t = k as f64 * dt;
+        let y = plant.measure();
+        let r = cfg.trajectory.reference(t);
+        let c = controller.step(&y, &r);
+        record(&Period {
+            k,
+            y,
+            r,
+            c,
+            truth_deg: plant.theta_deg(),
+        });
+        plant.step(&c.dp_bar, &cfg.disturbance.d_l_bar(t));
+    }
+}
+
+/// A run's figures without its trace: what a population study keeps of each run.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Summary {
+    /// Periods run.
+    pub steps: usize,
+    /// Metrics on the measured angle.
+    pub metrics: PerJoint<JointMetrics>,
+    /// Metrics with e1 from the true angle.
+    pub metrics_true: PerJoint<JointMetrics>,
+    /// Periods in which the command sat at its limit, × dt (s), per joint.
+    pub saturation_s: PerJoint<f64>,
+    /// Periods in which a constraint term was capped.
+    pub constraint_hits: usize,
+    /// The largest true |θ| reached (deg), per joint.
+    pub max_abs_theta_deg: PerJoint<f64>,
+}
+
+/// Run `controller` on the experiment keeping only its metrics, online: memory does not
+/// grow with the run's length ([`OnlineMetrics`]). Equal to [`Trace::metrics`] and
+/// [`Trace::metrics_true`] of [`run`] (a test holds them equal).
+pub fn run_summary(cfg: &SimConfig, controller: &mut impl Controller) -> Summary {
+    let mc = cfg.metrics_config();
+    let joints = crate::Joint::ALL;
+    let mut measured = joints.map(|j| OnlineMetrics::new(&mc, j));
+    let mut truth = joints.map(|j| OnlineMetrics::new(&mc, j));
+    let limits = cfg.loop_setup().limits;
+    let mut saturated = [0usize; JOINTS];
+    let mut max_abs_theta_deg = [0.0f64; JOINTS];
+    let mut constraint_hits = 0;
+    let mut steps = 0;
+    drive(cfg, controller, |p| {
+        steps += 1;
+        if p.c.constraint_hit.iter().any(|&h| h) {
+            constraint_hits += 1;
+        }
+        for j in 0..JOINTS {
+            let (e2, u) = (p.y.omega_deg_s[j] - p.r.omega_deg_s[j], p.c.dp_bar[j]);
+            let (th, om) = (p.y.theta_deg[j], p.y.omega_deg_s[j]);
+            measured[j].push(p.y.theta_deg[j] - p.r.theta_deg[j], e2, th, om, u);
+            truth[j].push(p.truth_deg[j] - p.r.theta_deg[j], e2, th, om, u);
+            if u.abs() >= limits.dp_max_bar[j] * (1.0 - 1e-9) {
+                saturated[j] += 1;
+            }
+            let a = p.truth_deg[j].abs();
+            max_abs_theta_deg[j] = if a.is_finite() {
+                max_abs_theta_deg[j].max(a)
+            } else {
+                f64::INFINITY
+            };
+        }
+    });
+    Summary {
+        steps,
+        metrics: measured.map(|m| m.finish()),
+        metrics_true: truth.map(|m| m.finish()),
+        saturation_s: saturated.map(|n| n as f64 * cfg.plant.dt_s),
+        constraint_hits,
+        max_abs_theta_deg,
+    }
+}
+
 /// Run `controller` on the experiment and record every period.
 pub fn run(cfg: &SimConfig, controller: &mut impl Controller) -> Trace {
     let n = cfg.steps();
-    let mut plant = Plant::new(cfg.plant, cfg.seed);
     let len = JOINTS * SIGNALS * n;
     // Written in place, never zeroed first: zeroing 11.5 MB costs about 2 % of a 60 s run
     // when the allocator hands back the previous run's block.
@@ -205,12 +302,8 @@ pub fn run(cfg: &SimConfig, controller: &mut impl Controller) -> Trace {
     let dt = cfg.plant.dt_s;
     {
         let mut cols = columns_mut(&mut data.spare_capacity_mut()[..len], n);
-        for k in 0..n {
-            let t = k as f64 * dt;
-            let y = plant.measure();
-            let r = cfg.trajectory.reference(t);
-            let c = controller.step(&y, &r);
-            let truth = plant.theta_deg();
+        drive(cfg, controller, |p| {
+            let (k, y, r, c) = (p.k, &p.y, &p.r, &p.c);
             if c.constraint_hit.iter().any(|&h| h) {
                 constraint_hits += 1;
             }
@@ -220,13 +313,12 @@ pub fn run(cfg: &SimConfig, controller: &mut impl Controller) -> Trace {
                 theta[k].write(y.theta_deg[j]);
                 omega[k].write(y.omega_deg_s[j]);
                 e1[k].write(y.theta_deg[j] - r.theta_deg[j]);
-                e1_true[k].write(truth[j] - r.theta_deg[j]);
+                e1_true[k].write(p.truth_deg[j] - r.theta_deg[j]);
                 e2[k].write(y.omega_deg_s[j] - r.omega_deg_s[j]);
                 u[k].write(c.dp_bar[j]);
                 d_hat[k].write(c.d_hat_deg_s2[j]);
             }
-            plant.step(&c.dp_bar, &cfg.disturbance.d_l_bar(t));
-        }
+        });
     }
     // SAFETY: `columns_mut` tiles `data`'s first `len` slots with the 24 columns of `n`
     // slots each, and the loop above wrote slot k of every column for every k in 0..n, so all
@@ -288,6 +380,24 @@ mod tests {
                 }
             }
             plant.step(&u.dp_bar, &cfg.disturbance.d_l_bar(t));
+        }
+    }
+
+    #[test]
+    fn the_online_summary_equals_the_traces_metrics() {
+        for (trajectory, plant) in [
+            (Trajectory::Group1, PlantParams::nominal()),
+            (Trajectory::Group2, PlantParams::clinical()),
+        ] {
+            let cfg = SimConfig::new(plant, trajectory, 45.0, 3, Bounds::PAPER);
+            let gains = Gains::default_for(ControllerKind::DlfnnNtsmc);
+            let trace = run(&cfg, &mut gains.build(cfg.loop_setup()));
+            let summary = run_summary(&cfg, &mut gains.build(cfg.loop_setup()));
+            let mc = cfg.metrics_config();
+            assert_eq!(summary.metrics, trace.metrics(&mc));
+            assert_eq!(summary.metrics_true, trace.metrics_true(&mc));
+            assert_eq!(summary.constraint_hits, trace.constraint_hits);
+            assert_eq!(summary.steps, trace.len());
         }
     }
 

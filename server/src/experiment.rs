@@ -24,6 +24,9 @@ pub enum PlantArg {
     Ideal,
     /// Every non-ideality at its nominal size.
     Nominal,
+    /// The non-idealities at the size published for small pneumatic muscles, and a
+    /// mis-calibrated M*.
+    Clinical,
 }
 
 impl From<PlantArg> for Preset {
@@ -31,6 +34,7 @@ impl From<PlantArg> for Preset {
         match p {
             PlantArg::Ideal => Preset::Ideal,
             PlantArg::Nominal => Preset::Nominal,
+            PlantArg::Clinical => Preset::Clinical,
         }
     }
 }
