@@ -1,7 +1,8 @@
 //! The command line. Subcommand names, flags and JSON fields are a contract (issue 2).
 
 use crate::experiment::{
-    ControllerArg, ExperimentArgs, PlantArg, Run, TUNING_SEED, gains_for, load_gains, run_one,
+    ControllerArg, ExperimentArgs, PlantArg, Run, Scored, TUNING_SEED, gains_for, load_gains, run_one,
+    score_one,
 };
 use crate::report;
 use carpal_control::controllers::{ControllerKind, GainPreset, Gains};
@@ -296,20 +297,26 @@ fn simulate(
         None => Gains::default_for(kind),
     };
     let sim = exp.sim_config()?;
-    let run = run_one(&sim, &g)?;
-    if let Some(path) = &csv {
-        report::write_csv(path, &run.trace)?;
-    }
-    if let Some(path) = &plot {
-        let title = format!(
-            "Group {} — {} on the {} plant",
-            exp.group,
-            kind.title(),
-            exp.plant_name()
-        );
-        report::write_svg(path, &title, &sim, &[&run])?;
-    }
-    let rep = run.report(exp, &sim);
+    // The trace is kept only when a file needs it: an hour's trace is 700 MB.
+    let scored = if csv.is_some() || plot.is_some() {
+        let run = run_one(&sim, &g)?;
+        if let Some(path) = &csv {
+            report::write_csv(path, &run.trace)?;
+        }
+        if let Some(path) = &plot {
+            let title = format!(
+                "Group {} — {} on the {} plant",
+                exp.group,
+                kind.title(),
+                exp.plant_name()
+            );
+            report::write_svg(path, &title, &sim, &[&run])?;
+        }
+        run.scored(&sim, false)
+    } else {
+        score_one(&sim, &g, false)?
+    };
+    let rep = scored.report(exp, &sim);
     if json {
         println!("{}", to_json(&rep)?);
     } else {
@@ -323,7 +330,7 @@ fn simulate(
             rep.steps
         );
         for j in Joint::ALL {
-            let m = &run.metrics[j.index()];
+            let m = &scored.metrics[j.index()];
             println!(
                 "  {}: e_m {:.3} deg, t_s {:.3} s, RMSE {:.4} deg, band {:.3} deg, violations {}, max|u| {:.3} bar",
                 j.name(),
@@ -351,22 +358,12 @@ fn compare(
         .map(|p| load_gains(p))
         .collect::<Result<Vec<_>, _>>()?;
     let sim = exp.sim_config()?;
-    let runs = ControllerKind::ALL
-        .iter()
-        .map(|&k| run_one(&sim, &gains_for(k, &files)))
-        .collect::<Result<Vec<Run>, _>>()?;
-    let runs: Vec<Run> = if true_angle {
-        let cfg = sim.metrics_config();
-        runs.into_iter()
-            .map(|r| Run {
-                metrics: r.trace.metrics_true(&cfg),
-                ..r
-            })
-            .collect()
-    } else {
-        runs
-    };
-    if let Some(path) = &plot {
+    // Traces only for the figure; the table's metrics are computed online.
+    let scored: Vec<Scored> = if let Some(path) = &plot {
+        let runs = ControllerKind::ALL
+            .iter()
+            .map(|&k| run_one(&sim, &gains_for(k, &files)))
+            .collect::<Result<Vec<Run>, _>>()?;
         let title = format!(
             "Group {} — every controller on the {} plant (seed {})",
             exp.group,
@@ -375,9 +372,15 @@ fn compare(
         );
         let refs: Vec<&Run> = runs.iter().collect();
         report::write_svg(path, &title, &sim, &refs)?;
-    }
+        runs.iter().map(|r| r.scored(&sim, true_angle)).collect()
+    } else {
+        ControllerKind::ALL
+            .iter()
+            .map(|&k| score_one(&sim, &gains_for(k, &files), true_angle))
+            .collect::<Result<_, _>>()?
+    };
     if json {
-        let reps: Vec<_> = runs.iter().map(|r| r.report(exp, &sim)).collect();
+        let reps: Vec<_> = scored.iter().map(|r| r.report(exp, &sim)).collect();
         println!("{}", to_json(&reps)?);
     } else {
         println!(
@@ -394,7 +397,7 @@ fn compare(
             },
             if true_angle { "true angle" } else { "IMU" }
         );
-        print!("{}", report::table(exp.group, &runs));
+        print!("{}", report::table(exp.group, &scored));
     }
     Ok(())
 }

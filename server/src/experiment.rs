@@ -3,7 +3,7 @@
 use carpal_control::controllers::{ControllerKind, Gains};
 use carpal_control::metrics::JointMetrics;
 use carpal_control::plant::{PlantParams, Preset};
-use carpal_control::sim::{SimConfig, Trace, run};
+use carpal_control::sim::{SimConfig, Trace, run, run_summary};
 use carpal_control::trajectory::Trajectory;
 use carpal_control::{BoundTarget, Bounds, JOINTS, PerJoint};
 use clap::Args;
@@ -242,7 +242,7 @@ pub struct RunReport {
     pub joints: ByJoint,
 }
 
-/// One controller run of an experiment.
+/// One controller run of an experiment, with its trace.
 pub struct Run {
     /// Which controller.
     pub kind: ControllerKind,
@@ -252,7 +252,18 @@ pub struct Run {
     pub metrics: PerJoint<JointMetrics>,
 }
 
-/// Build the controller from `gains` and run it on `sim`.
+/// What a report needs of a run: its metrics, not its trace.
+#[derive(Clone, Copy, Debug)]
+pub struct Scored {
+    /// Which controller.
+    pub kind: ControllerKind,
+    /// Control periods run.
+    pub steps: usize,
+    /// Its metrics.
+    pub metrics: PerJoint<JointMetrics>,
+}
+
+/// Build the controller from `gains` and run it on `sim`, recording the trace.
 pub fn run_one(sim: &SimConfig, gains: &Gains) -> Result<Run, String> {
     let setup = sim.loop_setup();
     gains.validate_for(&setup)?;
@@ -266,7 +277,35 @@ pub fn run_one(sim: &SimConfig, gains: &Gains) -> Result<Run, String> {
     })
 }
 
+/// Build the controller from `gains` and score it on `sim` without keeping a trace (memory
+/// independent of the run's length); `true_angle` scores e1 on the true angle.
+pub fn score_one(sim: &SimConfig, gains: &Gains, true_angle: bool) -> Result<Scored, String> {
+    let setup = sim.loop_setup();
+    gains.validate_for(&setup)?;
+    let s = run_summary(sim, &mut gains.build(setup));
+    Ok(Scored {
+        kind: gains.kind(),
+        steps: s.steps,
+        metrics: if true_angle { s.metrics_true } else { s.metrics },
+    })
+}
+
 impl Run {
+    /// The run's score; `true_angle` scores e1 on the true angle.
+    pub fn scored(&self, sim: &SimConfig, true_angle: bool) -> Scored {
+        Scored {
+            kind: self.kind,
+            steps: self.trace.len(),
+            metrics: if true_angle {
+                self.trace.metrics_true(&sim.metrics_config())
+            } else {
+                self.metrics
+            },
+        }
+    }
+}
+
+impl Scored {
     /// The JSON report of this run.
     pub fn report(&self, args: &ExperimentArgs, sim: &SimConfig) -> RunReport {
         RunReport {
@@ -274,7 +313,7 @@ impl Run {
             group: args.group,
             plant: args.plant_name(),
             duration_s: sim.duration_s,
-            steps: self.trace.len(),
+            steps: self.steps,
             seed: sim.seed,
             bounds: sim.bounds,
             joints: self.metrics.into(),

@@ -1,7 +1,7 @@
 //! What an offline run writes: the full-rate trace as CSV, the paper's figure pair as SVG and
 //! the metrics as a table shaped like the paper's Tables I–III.
 
-use crate::experiment::Run;
+use crate::experiment::{Run, Scored};
 use carpal_control::Joint;
 use carpal_control::controllers::ControllerKind;
 use carpal_control::sim::{SimConfig, Trace};
@@ -225,7 +225,7 @@ pub fn paper_row(group: u8, kind: ControllerKind) -> Option<[f64; 8]> {
 
 /// The comparison table, shaped like the paper's Tables I–III, with the paper's figures
 /// beneath and our extra columns (violations, max |u|) beside.
-pub fn table(group: u8, runs: &[Run]) -> String {
+pub fn table(group: u8, runs: &[Scored]) -> String {
     let mut out = String::new();
     let head = format!(
         "{:<16}{:>7}{:>7}{:>7}{:>7}{:>7}{:>7}{:>7}{:>7} |{:>6}{:>6}{:>8}{:>8}\n",
