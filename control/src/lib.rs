@@ -7,6 +7,8 @@
 //!   input saturation and constraint bounds.
 //! - [`plant`]: the simulated antagonistic PM wrist (paper eqs 1-11 plus valve delay and lag,
 //!   hysteresis, creep, FE-AA coupling, the patient's passive wrist, an IMU).
+//! - [`patient`]: the simulated patient: passive wrist with a per-direction range and end-feel,
+//!   spasticity (delayed stretch reflex with a catch), tremor, voluntary torque with fatigue.
 //! - [`dlfnn`]: the double-loop fuzzy neural network disturbance estimator (eqs 14-26, 44).
 //! - [`lanes`]: `exp` over an array, branch-free so that it vectorises (the DLFNN's memberships).
 //! - [`ntsmc`]: the switching non-singular terminal sliding surface and control law (eqs 31-33).
@@ -37,6 +39,7 @@ pub mod joint;
 pub mod lanes;
 pub mod metrics;
 pub mod ntsmc;
+pub mod patient;
 pub mod plant;
 pub mod sim;
 pub mod trajectory;

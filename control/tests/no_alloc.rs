@@ -2,6 +2,7 @@
 //! controller's `step` and for the plant's `step`.
 
 use carpal_control::controllers::{ControllerKind, GainPreset, Gains};
+use carpal_control::patient::{Patient, PatientPreset, VoluntaryMode};
 use carpal_control::plant::{Plant, PlantParams};
 use carpal_control::sim::SimConfig;
 use carpal_control::trajectory::Trajectory;
@@ -34,6 +35,36 @@ fn controller_and_plant_steps_do_not_allocate() {
             assert_eq!(
                 n, 0,
                 "{kind:?} {preset:?} allocated {n} times in 2000 periods"
+            );
+        }
+    }
+}
+
+#[test]
+fn patient_steps_do_not_allocate() {
+    let modes = [
+        VoluntaryMode::Off,
+        VoluntaryMode::Cooperative,
+        VoluntaryMode::Resistive,
+        VoluntaryMode::Random,
+        VoluntaryMode::ReachLimits,
+    ];
+    for preset in PatientPreset::ALL {
+        for mode in modes {
+            let mut params = preset.params();
+            params.voluntary.mode = mode;
+            let mut p = Patient::new(params, 1e-3, 3);
+            let (_, n) = allocations_during(|| {
+                for k in 0..2000 {
+                    let t = k as f64 * 1e-3;
+                    let th = [30.0 * (3.0 * t).sin(), 10.0 * t.sin(), -20.0 * t.cos()];
+                    let om = [90.0 * (3.0 * t).cos(), 10.0 * t.cos(), 20.0 * t.sin()];
+                    std::hint::black_box(p.step(t, &th, &om, &[0.0; 3]));
+                }
+            });
+            assert_eq!(
+                n, 0,
+                "{preset:?} {mode:?} allocated {n} times in 2000 periods"
             );
         }
     }
