@@ -21,6 +21,8 @@
 //! - [`metrics`]: e_m, t_s, RMSE (eq 58), band error, violations, max |u|, recovery time.
 //! - [`gains`]: parameter checks (eqs 35, 38) and fixed-time bounds T1, T2 (eqs 39-40).
 //! - [`sim`]: the closed-loop runner: plant + controller + trajectory -> trace + metrics.
+//! - [`population`]: the population robustness study (sampled plants and patients, every
+//!   controller on each, medians, percentiles, bootstrap intervals, paired win rates).
 //! - [`tune`]: the fair tuning procedure: one search, one budget, for every controller.
 //!
 //! Units: every public quantity names its unit (`theta_deg`, `dp_bar`, `t_s`). The plant works
@@ -41,6 +43,7 @@ pub mod metrics;
 pub mod ntsmc;
 pub mod patient;
 pub mod plant;
+pub mod population;
 pub mod sim;
 pub mod trajectory;
 pub mod tune;

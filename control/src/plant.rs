@@ -619,6 +619,11 @@ impl Plant {
         self.theta.map(|t| t / DEG)
     }
 
+    /// The true joint rates (deg/s).
+    pub fn omega_deg_s(&self) -> PerJoint<f64> {
+        self.omega.map(|w| w / DEG)
+    }
+
     /// Go to the safe state: every valve vents, whatever is commanded later.
     pub fn vent(&mut self) {
         self.vented = true;

@@ -9,6 +9,7 @@ use crate::joint::{
     Bounds, Command, Controller, InputLimits, JOINTS, LoopSetup, Measurement, PerJoint, Reference,
 };
 use crate::metrics::{JointMetrics, JointTrace, MetricsConfig, OnlineMetrics, joint_metrics};
+use crate::patient::{Patient, PatientParams, PatientTorque};
 use crate::plant::{Plant, PlantParams};
 use crate::trajectory::{Disturbance, Trajectory};
 
@@ -27,6 +28,8 @@ pub struct SimConfig {
     pub seed: u64,
     /// Constraint bounds (controller terms and violation counting).
     pub bounds: Bounds,
+    /// The simulated patient; `None` = the plant's built-in passive wrist only.
+    pub patient: Option<PatientParams>,
 }
 
 impl SimConfig {
@@ -46,6 +49,17 @@ impl SimConfig {
             duration_s,
             seed,
             bounds,
+            patient: None,
+        }
+    }
+
+    /// The experiment with a simulated patient, who replaces the plant's built-in passive
+    /// wrist (so the wrist is not counted twice).
+    pub fn with_patient(self, patient: PatientParams) -> Self {
+        SimConfig {
+            plant: self.plant.without_builtin_patient(),
+            patient: Some(patient),
+            ..self
         }
     }
 
@@ -208,25 +222,40 @@ pub struct Period {
     pub c: Command,
     /// The true joint angles (deg).
     pub truth_deg: PerJoint<f64>,
+    /// The patient's torques this period (zero without a patient).
+    pub patient: PatientTorque,
 }
+
+/// Mixed into the run's seed for the patient's noise.
+const PATIENT_SEED_SALT: u64 = 0x7061_7469_656e_7421;
 
 /// Run the loop for the experiment's length and hand every period to `record`.
 pub fn drive(cfg: &SimConfig, controller: &mut impl Controller, mut record: impl FnMut(&Period)) {
     let mut plant = Plant::new(cfg.plant, cfg.seed);
     let dt = cfg.plant.dt_s;
+    // The patient's own noise is seeded apart from the sensor's.
+    let mut patient = cfg
+        .patient
+        .map(|p| Patient::new(p, dt, cfg.seed ^ PATIENT_SEED_SALT));
     for k in 0..cfg.steps() {
         let t = k as f64 * dt;
         let y = plant.measure();
         let r = cfg.trajectory.reference(t);
         let c = controller.step(&y, &r);
+        let truth_deg = plant.theta_deg();
+        let torque = match &mut patient {
+            Some(p) => p.step(t, &truth_deg, &plant.omega_deg_s(), &r.theta_deg),
+            None => PatientTorque::default(),
+        };
         record(&Period {
             k,
             y,
             r,
             c,
-            truth_deg: plant.theta_deg(),
+            truth_deg,
+            patient: torque,
         });
-        plant.step(&c.dp_bar, &cfg.disturbance.d_l_bar(t));
+        plant.step_with_torque(&c.dp_bar, &cfg.disturbance.d_l_bar(t), &torque.total_nm());
     }
 }
 

@@ -817,6 +817,7 @@ mod tests {
             duration_s: seconds,
             seed: 1,
             bounds: carpal_control::Bounds::PAPER,
+            patient: None,
         };
         Box::new(Run {
             id,
