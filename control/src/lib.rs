@@ -23,6 +23,8 @@
 //! - [`sim`]: the closed-loop runner: plant + controller + trajectory -> trace + metrics.
 //! - [`population`]: the population robustness study (sampled plants and patients, every
 //!   controller on each, medians, percentiles, bootstrap intervals, paired win rates).
+//! - [`torque_sensor`]: the disturbance estimators read as a patient-torque sensor, scored
+//!   against the simulated patient's true torque.
 //! - [`tune`]: the fair tuning procedure: one search, one budget, for every controller.
 //!
 //! Units: every public quantity names its unit (`theta_deg`, `dp_bar`, `t_s`). The plant works
@@ -45,6 +47,7 @@ pub mod patient;
 pub mod plant;
 pub mod population;
 pub mod sim;
+pub mod torque_sensor;
 pub mod trajectory;
 pub mod tune;
 
