@@ -3,10 +3,15 @@
 //!   ≤ 1 µs);
 //! - one plant step;
 //! - a 60 s closed-loop run (60 000 periods, nominal plant, Group 1) per controller (goal:
-//!   ≥ 1000× faster than real time, i.e. ≤ 60 ms).
+//!   ≥ 1000× faster than real time, i.e. ≤ 60 ms);
+//! - one member of a population study: the clinical plant ±30 % with the healthy patient, the
+//!   four controllers × 60 s, metrics online (issue 12's goal, 250 members in ≤ 45 s on two
+//!   cores, is ≤ 360 ms per member per core; `carpal robustness` adds only the threads).
 
 use carpal_control::controllers::{ControllerKind, GainPreset, Gains};
+use carpal_control::patient::PatientPreset;
 use carpal_control::plant::{Plant, PlantParams};
+use carpal_control::population::StudySpec;
 use carpal_control::sim::{SimConfig, run};
 use carpal_control::trajectory::Trajectory;
 use carpal_control::{Bounds, Controller, Measurement};
@@ -94,5 +99,37 @@ fn closed_loop_60s(c: &mut Criterion) {
     group.finish();
 }
 
-criterion_group!(benches, controller_steps, plant_step, closed_loop_60s);
+fn population_member(c: &mut Criterion) {
+    let spec = StudySpec {
+        label: "bench".into(),
+        plant: PlantParams::clinical(),
+        patient: Some(PatientPreset::Healthy.params()),
+        trajectory: Trajectory::Group2,
+        duration_s: 60.0,
+        bounds: Bounds::PAPER,
+        members: 1000,
+        seed: 2026,
+        spread: 0.3,
+        gains: ControllerKind::ALL.map(Gains::default_for).to_vec(),
+    };
+    let mut group = c.benchmark_group("population_member_4_controllers_60s");
+    group.sample_size(10);
+    group.measurement_time(Duration::from_secs(10));
+    let mut i = 0;
+    group.bench_function("clinical_healthy_group2", |b| {
+        b.iter(|| {
+            i += 1;
+            black_box(spec.run_member(i % spec.members).unwrap())
+        })
+    });
+    group.finish();
+}
+
+criterion_group!(
+    benches,
+    controller_steps,
+    plant_step,
+    closed_loop_60s,
+    population_member
+);
 criterion_main!(benches);

@@ -57,6 +57,8 @@ pub const BOOTSTRAP_RESAMPLES: usize = 2000;
 /// specs are equal.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct StudySpec {
+    /// What the study is, in words, for reports ("clinical plant, patient healthy, group 2").
+    pub label: String,
     /// The plant every member is sampled around.
     pub plant: PlantParams,
     /// The patient every member is sampled around; `None` = the plant's built-in wrist.
@@ -426,7 +428,7 @@ pub fn merge(parts: &[Partial]) -> Result<Study, String> {
 }
 
 /// The q-quantile of sorted finite-or-infinite values, linear between order statistics.
-fn quantile(sorted: &[f64], q: f64) -> f64 {
+pub fn quantile(sorted: &[f64], q: f64) -> f64 {
     match sorted.len() {
         0 => f64::NAN,
         1 => sorted[0],
@@ -435,7 +437,7 @@ fn quantile(sorted: &[f64], q: f64) -> f64 {
             let (i, frac) = (h.floor() as usize, h - h.floor());
             if i + 1 >= n {
                 sorted[n - 1]
-            } else if frac == 0.0 {
+            } else if frac == 0.0 || sorted[i] == sorted[i + 1] {
                 sorted[i]
             } else {
                 sorted[i] + frac * (sorted[i + 1] - sorted[i])
@@ -473,6 +475,7 @@ mod tests {
 
     fn spec(members: usize, seconds: f64) -> StudySpec {
         StudySpec {
+            label: "test".into(),
             plant: Preset::Clinical.params(),
             patient: None,
             trajectory: Trajectory::Group2,

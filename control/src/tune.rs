@@ -20,7 +20,7 @@
 use crate::controllers::{ControllerKind, Gains};
 use crate::joint::JOINTS;
 use crate::metrics::JointMetrics;
-use crate::sim::{SimConfig, run};
+use crate::sim::{SimConfig, run_summary};
 use crate::trajectory::Disturbance;
 use rand_chacha::ChaCha8Rng;
 use rand_core::SeedableRng;
@@ -262,12 +262,32 @@ pub fn evaluate(g: &Gains, sim: &SimConfig) -> f64 {
     };
     [sim, &stepped]
         .iter()
-        .map(|s| {
-            let mut c = g.build(s.loop_setup());
-            let trace = run(s, &mut c);
-            cost(&trace.metrics(&s.metrics_config()))
-        })
+        .map(|s| cost(&run_summary(s, &mut g.build(s.loop_setup())).metrics))
         .sum()
+}
+
+/// The population statistic a robust tuning minimises.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Statistic {
+    /// The median of the members' costs.
+    Median,
+    /// Their 90th percentile.
+    P90,
+}
+
+/// The objective of one parameter set: [`evaluate`] on the experiment, or, with a
+/// population, the statistic of [`evaluate`] over its members.
+pub fn objective(g: &Gains, cfg: &TuneConfig) -> f64 {
+    if cfg.population.is_empty() {
+        return evaluate(g, &cfg.sim);
+    }
+    let mut costs: Vec<f64> = cfg.population.iter().map(|m| evaluate(g, m)).collect();
+    costs.sort_by(f64::total_cmp);
+    let q = match cfg.statistic {
+        Statistic::Median => 0.5,
+        Statistic::P90 => 0.9,
+    };
+    crate::population::quantile(&costs, q)
 }
 
 /// Settings of one tuning run.
@@ -275,6 +295,11 @@ pub fn evaluate(g: &Gains, sim: &SimConfig) -> f64 {
 pub struct TuneConfig {
     /// The experiment (Group 1 by default).
     pub sim: SimConfig,
+    /// Robust tuning: the members whose cost statistic is minimised instead of `sim`'s cost
+    /// (empty = tune on `sim`). Every controller gets the same members and budget.
+    pub population: Vec<SimConfig>,
+    /// The statistic over `population`.
+    pub statistic: Statistic,
     /// Number of evaluations.
     pub budget: usize,
     /// Seed of the search.
@@ -305,7 +330,7 @@ pub fn tune(base: &Gains, cfg: &TuneConfig, mut progress: impl FnMut(usize, f64)
     let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed);
     let mut x = encode(base);
     let mut best = decode(base, &x);
-    let mut best_cost = evaluate(&best, &cfg.sim);
+    let mut best_cost = objective(&best, cfg);
     let start_cost = best_cost;
     let mut used = 1;
     let mut sigma = 0.1;
@@ -325,7 +350,7 @@ pub fn tune(base: &Gains, cfg: &TuneConfig, mut progress: impl FnMut(usize, f64)
                 (y, g)
             })
             .collect();
-        let costs = evaluate_all(&cands, &cfg.sim, cfg.threads.max(1));
+        let costs = evaluate_all(&cands, cfg);
         used += n;
         let (i, &c) = costs
             .iter()
@@ -350,14 +375,14 @@ pub fn tune(base: &Gains, cfg: &TuneConfig, mut progress: impl FnMut(usize, f64)
     }
 }
 
-fn evaluate_all(cands: &[(Vec<f64>, Gains)], sim: &SimConfig, threads: usize) -> Vec<f64> {
+fn evaluate_all(cands: &[(Vec<f64>, Gains)], cfg: &TuneConfig) -> Vec<f64> {
     let mut costs = vec![f64::INFINITY; cands.len()];
-    let chunk = cands.len().div_ceil(threads);
+    let chunk = cands.len().div_ceil(cfg.threads.max(1));
     std::thread::scope(|s| {
         for (cs, out) in cands.chunks(chunk).zip(costs.chunks_mut(chunk)) {
             s.spawn(move || {
                 for ((_, g), o) in cs.iter().zip(out.iter_mut()) {
-                    *o = evaluate(g, sim);
+                    *o = objective(g, cfg);
                 }
             });
         }
@@ -425,7 +450,7 @@ mod tests {
         let g = Gains::tuning_start(ControllerKind::Pid);
         let run_cost = |s: &SimConfig| {
             let mut c = g.build(s.loop_setup());
-            cost(&run(s, &mut c).metrics(&s.metrics_config()))
+            cost(&crate::sim::run(s, &mut c).metrics(&s.metrics_config()))
         };
         // docs/tuning.md: the same run with 1.5x the valve dead time, under +0.3 bar on every
         // joint from the start and -0.3 bar from 30 s on.
@@ -451,6 +476,8 @@ mod tests {
         let base = Gains::tuning_start(ControllerKind::Pid);
         let cfg = |threads| TuneConfig {
             sim: experiment(12.0),
+            population: Vec::new(),
+            statistic: Statistic::Median,
             budget: 7, // the start, a generation of 4, one of 2
             seed: 3,
             threads,
@@ -516,5 +543,37 @@ mod tests {
             unreachable!()
         };
         assert!((p.surface.a_hat - p.surface.continuous_a_hat()).abs() < 1e-15);
+    }
+
+    #[test]
+    fn a_population_objective_is_the_statistic_of_the_members_costs() {
+        let g = Gains::default_for(ControllerKind::Pid);
+        let members: Vec<SimConfig> = (0..3)
+            .map(|i| {
+                let mut s = experiment(6.0);
+                s.plant.valve.delay_s *= 1.0 + 0.5 * i as f64;
+                s.seed += i as u64;
+                s
+            })
+            .collect();
+        let mut costs: Vec<f64> = members.iter().map(|m| evaluate(&g, m)).collect();
+        costs.sort_by(f64::total_cmp);
+        assert!(costs[0] < costs[2]);
+        let cfg = |statistic| TuneConfig {
+            sim: experiment(6.0),
+            population: members.clone(),
+            statistic,
+            budget: 1,
+            seed: 1,
+            threads: 1,
+        };
+        assert_eq!(objective(&g, &cfg(Statistic::Median)), costs[1]);
+        let p90 = costs[1] + 0.8 * (costs[2] - costs[1]);
+        assert!((objective(&g, &cfg(Statistic::P90)) - p90).abs() < 1e-12);
+        let single = TuneConfig {
+            population: Vec::new(),
+            ..cfg(Statistic::P90)
+        };
+        assert_eq!(objective(&g, &single), evaluate(&g, &single.sim));
     }
 }

@@ -1,15 +1,18 @@
 //! The command line. Subcommand names, flags and JSON fields are a contract (issue 2).
 
 use crate::experiment::{
-    ControllerArg, ExperimentArgs, PlantArg, Run, Scored, TUNING_SEED, gains_for, load_gains, run_one,
-    score_one,
+    ControllerArg, ExperimentArgs, PatientArg, PlantArg, Run, Scored, TUNING_SEED, gains_for,
+    load_gains, run_one, score_one,
 };
 use crate::report;
 use carpal_control::controllers::{ControllerKind, GainPreset, Gains};
 use carpal_control::gains::{JointGainReport, check_params};
+use carpal_control::patient::PatientPreset;
 use carpal_control::plant::Preset;
+use carpal_control::population::StudySpec;
+use carpal_control::torque_sensor::{self, TorqueFit};
 use carpal_control::trajectory::Trajectory;
-use carpal_control::tune::{TuneConfig, tune};
+use carpal_control::tune::{Statistic, TuneConfig, tune};
 use carpal_control::{Bounds, Joint};
 use clap::{Parser, Subcommand};
 use serde::Serialize;
@@ -81,6 +84,20 @@ pub enum Command {
         #[arg(long, value_name = "FILE.svg")]
         plot: Option<PathBuf>,
     },
+    /// A population study: N plants (and patients) sampled around their presets, every
+    /// controller on each; medians, 90th percentiles, bootstrap intervals and paired win rates
+    /// (docs/robustness.md). `merge` combines the shards of a study.
+    Robustness(crate::robustness::RobustnessArgs),
+    /// The disturbance estimators read as a patient-torque sensor: T̂ from D̂ against the
+    /// simulated patient's true torque (docs/robustness.md).
+    TorqueEstimate {
+        /// The experiment; it needs --patient or --patient-file.
+        #[command(flatten)]
+        exp: ExperimentArgs,
+        /// Print JSON.
+        #[arg(long)]
+        json: bool,
+    },
     /// The fair tuning procedure (docs/tuning.md) on Group 1; prints and saves the gains.
     Tune {
         /// The controller.
@@ -92,6 +109,19 @@ pub enum Command {
         /// Simulated plant preset.
         #[arg(long, value_enum, default_value = "nominal")]
         plant: PlantArg,
+        /// A simulated patient in the tuning runs.
+        #[arg(long, value_enum)]
+        patient: Option<PatientArg>,
+        /// Robust tuning: minimise a statistic of the cost over this many plants (and
+        /// patients) sampled around the presets, the same members for every controller.
+        #[arg(long, value_parser = clap::value_parser!(u64).range(1..=10_000))]
+        population: Option<u64>,
+        /// The statistic robust tuning minimises.
+        #[arg(long, value_enum, default_value = "median", requires = "population")]
+        statistic: StatisticArg,
+        /// Relative spread of the population's parameters.
+        #[arg(long, default_value_t = 0.3, requires = "population")]
+        spread: f64,
         /// Seed of the search (the plant uses the tuning seed).
         #[arg(long, default_value_t = 1)]
         seed: u64,
@@ -164,6 +194,15 @@ pub enum BenchCommand {
     },
 }
 
+/// The population statistic of `tune --population`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum StatisticArg {
+    /// The median cost.
+    Median,
+    /// The 90th-percentile cost.
+    P90,
+}
+
 /// A parameter preset on the command line.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
 pub enum PresetArg {
@@ -202,14 +241,31 @@ pub fn run(cli: Cli) -> Result<(), String> {
             true_angle,
             plot,
         } => compare(&exp, &gains, json, true_angle, plot),
+        Command::Robustness(args) => crate::robustness::run(args),
+        Command::TorqueEstimate { exp, json } => torque_cmd(&exp, json),
         Command::Tune {
             controller,
             budget,
             plant,
+            patient,
+            population,
+            statistic,
+            spread,
             seed,
             gains,
             out,
-        } => tune_cmd(controller.into(), budget as usize, plant, seed, gains, out),
+        } => tune_cmd(
+            controller.into(),
+            budget as usize,
+            TuneTarget {
+                plant,
+                patient,
+                population: population.map(|n| (n as usize, statistic, spread)),
+            },
+            seed,
+            gains,
+            out,
+        ),
         Command::Gains {
             preset,
             gains,
@@ -402,10 +458,18 @@ fn compare(
     Ok(())
 }
 
+/// What `carpal tune` tunes on.
+struct TuneTarget {
+    plant: PlantArg,
+    patient: Option<PatientArg>,
+    /// Members, statistic and spread of a robust tuning.
+    population: Option<(usize, StatisticArg, f64)>,
+}
+
 fn tune_cmd(
     kind: ControllerKind,
     budget: usize,
-    plant: PlantArg,
+    target: TuneTarget,
     seed: u64,
     start: Option<PathBuf>,
     out: Option<PathBuf>,
@@ -421,24 +485,78 @@ fn tune_cmd(
             kind.name()
         ));
     }
-    let trajectory = Trajectory::Group1;
+    let plant = target.plant;
+    let patient = target.patient.map(|p| PatientPreset::from(p).params());
+    let mut sim = carpal_control::sim::SimConfig::new(
+        Preset::from(plant).params(),
+        Trajectory::Group1,
+        60.0,
+        TUNING_SEED,
+        Bounds::PAPER,
+    );
+    if let Some(p) = patient {
+        sim = sim.with_patient(p);
+    }
+    let (population, statistic) = match target.population {
+        None => (Vec::new(), Statistic::Median),
+        Some((members, statistic, spread)) => {
+            if !(spread.is_finite() && (0.0..1.0).contains(&spread)) {
+                return Err(format!("--spread must be in [0, 1), got {spread}"));
+            }
+            let spec = StudySpec {
+                label: format!(
+                    "tuning population around the {} plant",
+                    Preset::from(plant).name()
+                ),
+                plant: Preset::from(plant).params(),
+                patient,
+                trajectory: Trajectory::Group1,
+                duration_s: 60.0,
+                bounds: Bounds::PAPER,
+                members,
+                seed: TUNING_SEED,
+                spread,
+                gains: vec![base.clone()],
+            };
+            spec.validate()?;
+            let sims = (0..members)
+                .map(|i| spec.member(i))
+                .collect::<Result<Vec<_>, _>>()?;
+            let statistic = match statistic {
+                StatisticArg::Median => Statistic::Median,
+                StatisticArg::P90 => Statistic::P90,
+            };
+            (sims, statistic)
+        }
+    };
     let cfg = TuneConfig {
-        sim: carpal_control::sim::SimConfig::new(
-            Preset::from(plant).params(),
-            trajectory,
-            60.0,
-            TUNING_SEED,
-            Bounds::PAPER,
-        ),
+        sim,
+        population,
+        statistic,
         budget,
         seed,
         threads: std::thread::available_parallelism().map_or(1, |n| n.get()),
     };
+    let on = match target.population {
+        Some((n, s, spread)) => format!(
+            "the {} cost over {n} plants ± {:.0} % around the {} plant",
+            match s {
+                StatisticArg::Median => "median",
+                StatisticArg::P90 => "90th-percentile",
+            },
+            spread * 100.0,
+            Preset::from(plant).name()
+        ),
+        None => format!("the {} plant", Preset::from(plant).name()),
+    };
     let out = out.unwrap_or_else(|| PathBuf::from(format!("gains-{}.toml", kind.name())));
     eprintln!(
-        "tuning {} on group 1 ({} plant, seed {}), budget {budget} evaluations",
+        "tuning {} on group 1 ({on}{}, seed {}), budget {budget} evaluations",
         kind.title(),
-        Preset::from(plant).name(),
+        target.patient.map_or(String::new(), |p| format!(
+            ", patient {}",
+            PatientPreset::from(p).name()
+        )),
         TUNING_SEED
     );
     let mut last_report = 0;
@@ -449,10 +567,22 @@ fn tune_cmd(
         }
     });
     let text = toml::to_string(&r.gains).map_err(|e| format!("cannot encode the gains: {e}"))?;
+    let mut flags = format!("--plant {}", Preset::from(plant).name());
+    if let Some(p) = target.patient {
+        flags += &format!(" --patient {}", PatientPreset::from(p).name());
+    }
+    if let Some((n, s, spread)) = target.population {
+        flags += &format!(
+            " --population {n} --statistic {} --spread {spread}",
+            match s {
+                StatisticArg::Median => "median",
+                StatisticArg::P90 => "p90",
+            }
+        );
+    }
     let header = format!(
-        "# carpal tune --controller {} --budget {budget} --plant {} --seed {seed}\n# cost {:.4} (start {:.4}); see docs/tuning.md\n",
+        "# carpal tune --controller {} --budget {budget} {flags} --seed {seed}\n# cost {:.4} (start {:.4}); see docs/tuning.md\n",
         kind.name(),
-        Preset::from(plant).name(),
         r.cost,
         r.start_cost
     );
@@ -460,6 +590,64 @@ fn tune_cmd(
         .map_err(|e| format!("cannot write {}: {e}", out.display()))?;
     print!("{header}{text}");
     eprintln!("saved {}", out.display());
+    Ok(())
+}
+
+/// `carpal torque-estimate`: every controller that estimates a disturbance, read as a torque
+/// sensor on the experiment's patient.
+fn torque_cmd(exp: &ExperimentArgs, json: bool) -> Result<(), String> {
+    let sim = exp.sim_config()?;
+    if sim.patient.is_none() {
+        return Err("torque-estimate needs --patient PRESET or --patient-file FILE".into());
+    }
+    #[derive(Serialize)]
+    struct Row {
+        controller: &'static str,
+        joints: crate::model::ByJoint<TorqueFit>,
+    }
+    let rows = [
+        ControllerKind::DlfnnNtsmc,
+        ControllerKind::DoIsmc,
+        ControllerKind::RbfnnSmc,
+    ]
+    .iter()
+    .map(|&k| {
+        let f = torque_sensor::fit(&torque_sensor::traces(&sim, &Gains::default_for(k))?);
+        Ok(Row {
+            controller: k.name(),
+            joints: f.into(),
+        })
+    })
+    .collect::<Result<Vec<_>, String>>()?;
+    if json {
+        println!("{}", to_json(&rows)?);
+        return Ok(());
+    }
+    println!(
+        "T̂ = J·(D̂ − D̂ of an empty run) against the patient's torque; group {}, {} plant, patient {}, {} s, scored from {} s",
+        exp.group,
+        exp.plant_name(),
+        exp.patient_name().unwrap_or_default(),
+        exp.duration_s,
+        torque_sensor::SCORE_FROM_S
+    );
+    println!(
+        "{:<14}{:>4}{:>8}{:>12}{:>12}{:>9}{:>9}",
+        "", "", "corr", "RMS err", "true RMS", "lag", "corr@lag"
+    );
+    println!(
+        "{:<14}{:>4}{:>8}{:>12}{:>12}{:>9}{:>9}",
+        "", "", "", "[N·m]", "[N·m]", "[s]", ""
+    );
+    for r in &rows {
+        let title = ControllerKind::parse(r.controller).map_or(r.controller, |k| k.title());
+        for (name, f) in [("FE", &r.joints.FE), ("AA", &r.joints.AA)] {
+            println!(
+                "{title:<14}{name:>4}{:>8.3}{:>12.4}{:>12.4}{:>9.3}{:>9.3}",
+                f.correlation, f.rms_error_nm, f.true_rms_nm, f.lag_s, f.correlation_at_lag
+            );
+        }
+    }
     Ok(())
 }
 

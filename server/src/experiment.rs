@@ -1,7 +1,9 @@
 //! An offline experiment from command-line arguments, and its JSON report.
 
+use crate::model::ByJoint;
 use carpal_control::controllers::{ControllerKind, Gains};
 use carpal_control::metrics::JointMetrics;
+use carpal_control::patient::{PatientParams, PatientPreset};
 use carpal_control::plant::{PlantParams, Preset};
 use carpal_control::sim::{SimConfig, Trace, run, run_summary};
 use carpal_control::trajectory::Trajectory;
@@ -35,6 +37,30 @@ impl From<PlantArg> for Preset {
             PlantArg::Ideal => Preset::Ideal,
             PlantArg::Nominal => Preset::Nominal,
             PlantArg::Clinical => Preset::Clinical,
+        }
+    }
+}
+
+/// Patient preset on the command line (docs/patient.md).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum PatientArg {
+    /// A relaxed healthy wrist, cooperating gently.
+    Healthy,
+    /// Mild post-stroke: stiffer, less extension, mild spasticity, weaker, fatigues.
+    StrokeMild,
+    /// Spastic post-stroke: flexed at rest, little extension, a reflex with a catch.
+    StrokeSpastic,
+    /// Parkinsonian: rigid, 5 Hz rest tremor, no voluntary torque.
+    Parkinsonian,
+}
+
+impl From<PatientArg> for PatientPreset {
+    fn from(p: PatientArg) -> Self {
+        match p {
+            PatientArg::Healthy => PatientPreset::Healthy,
+            PatientArg::StrokeMild => PatientPreset::StrokeMild,
+            PatientArg::StrokeSpastic => PatientPreset::StrokeSpastic,
+            PatientArg::Parkinsonian => PatientPreset::Parkinsonian,
         }
     }
 }
@@ -121,6 +147,12 @@ pub struct ExperimentArgs {
     /// What the bounds constrain.
     #[arg(long = "bound-target", value_enum, default_value = "error")]
     pub bound_target: TargetArg,
+    /// A simulated patient (docs/patient.md), who replaces the plant's built-in passive wrist.
+    #[arg(long, value_enum)]
+    pub patient: Option<PatientArg>,
+    /// A patient parameter file (TOML, as `carpal patient` prints it) instead of a preset.
+    #[arg(long, value_name = "FILE", conflicts_with = "patient")]
+    pub patient_file: Option<std::path::PathBuf>,
 }
 
 impl ExperimentArgs {
@@ -135,6 +167,24 @@ impl ExperimentArgs {
         Ok(p)
     }
 
+    /// The patient: the preset, the file, or none.
+    pub fn patient_params(&self) -> Result<Option<PatientParams>, String> {
+        match (&self.patient_file, self.patient) {
+            (Some(path), _) => load_patient(path).map(Some),
+            (None, Some(p)) => Ok(Some(PatientPreset::from(p).params())),
+            (None, None) => Ok(None),
+        }
+    }
+
+    /// The patient's name in reports, if there is one.
+    pub fn patient_name(&self) -> Option<String> {
+        match (&self.patient_file, self.patient) {
+            (Some(path), _) => Some(path.display().to_string()),
+            (None, Some(p)) => Some(PatientPreset::from(p).name().to_owned()),
+            (None, None) => None,
+        }
+    }
+
     /// The plant's name in reports.
     pub fn plant_name(&self) -> String {
         match &self.plant_file {
@@ -146,7 +196,7 @@ impl ExperimentArgs {
     /// The closed-loop experiment these arguments describe.
     pub fn sim_config(&self) -> Result<SimConfig, String> {
         let trajectory = Trajectory::group(self.group).expect("clap keeps the group in 1..=3");
-        Ok(SimConfig::new(
+        let sim = SimConfig::new(
             self.plant_params()?,
             trajectory,
             self.duration_s,
@@ -159,7 +209,15 @@ impl ExperimentArgs {
                 theta_max_deg: [self.theta_max_deg; JOINTS],
                 theta_v_max_deg_s: [self.theta_v_max_deg_s; JOINTS],
             },
-        ))
+        );
+        let patient = self.patient_params()?;
+        if let Some(p) = &patient {
+            p.validate_for_period(sim.plant.dt_s)?;
+        }
+        Ok(match patient {
+            Some(p) => sim.with_patient(p),
+            None => sim,
+        })
     }
 }
 
@@ -189,6 +247,14 @@ pub fn load_gains(path: &Path) -> Result<Gains, String> {
     Ok(g)
 }
 
+/// Read a patient file (TOML, as `carpal patient` prints it) and check its parameters.
+pub fn load_patient(path: &Path) -> Result<PatientParams, String> {
+    let p: PatientParams = read_toml("patient file", path)?;
+    p.validate()
+        .map_err(|e| format!("patient file {}: {e}", path.display()))?;
+    Ok(p)
+}
+
 /// The gains to use for `kind`: from one of `files` if any is for `kind`, else the default.
 pub fn gains_for(kind: ControllerKind, files: &[Gains]) -> Gains {
     files
@@ -196,29 +262,6 @@ pub fn gains_for(kind: ControllerKind, files: &[Gains]) -> Gains {
         .find(|g| g.kind() == kind)
         .cloned()
         .unwrap_or_else(|| Gains::default_for(kind))
-}
-
-/// Metrics keyed by joint name, in joint order.
-#[derive(Clone, Debug, Serialize)]
-#[allow(non_snake_case)]
-pub struct ByJoint {
-    /// Flexion/extension.
-    pub FE: JointMetrics,
-    /// Abduction/adduction.
-    pub AA: JointMetrics,
-    /// Pronation/supination.
-    pub PS: JointMetrics,
-}
-
-impl From<PerJoint<JointMetrics>> for ByJoint {
-    fn from(m: PerJoint<JointMetrics>) -> Self {
-        let [fe, aa, ps] = m;
-        ByJoint {
-            FE: fe,
-            AA: aa,
-            PS: ps,
-        }
-    }
 }
 
 /// The JSON report of one run (`carpal simulate --json`). Field names are a contract.
@@ -230,6 +273,8 @@ pub struct RunReport {
     pub group: u8,
     /// Plant preset (or parameter file).
     pub plant: String,
+    /// Patient preset (or parameter file); null without a patient.
+    pub patient: Option<String>,
     /// Length (s).
     pub duration_s: f64,
     /// Control periods run.
@@ -239,7 +284,7 @@ pub struct RunReport {
     /// The bounds.
     pub bounds: Bounds,
     /// Per-joint metrics.
-    pub joints: ByJoint,
+    pub joints: ByJoint<JointMetrics>,
 }
 
 /// One controller run of an experiment, with its trace.
@@ -286,7 +331,11 @@ pub fn score_one(sim: &SimConfig, gains: &Gains, true_angle: bool) -> Result<Sco
     Ok(Scored {
         kind: gains.kind(),
         steps: s.steps,
-        metrics: if true_angle { s.metrics_true } else { s.metrics },
+        metrics: if true_angle {
+            s.metrics_true
+        } else {
+            s.metrics
+        },
     })
 }
 
@@ -312,6 +361,7 @@ impl Scored {
             controller: self.kind.name(),
             group: args.group,
             plant: args.plant_name(),
+            patient: args.patient_name(),
             duration_s: sim.duration_s,
             steps: self.steps,
             seed: sim.seed,

@@ -27,6 +27,7 @@ pub mod experiment;
 pub mod front;
 pub mod model;
 pub mod report;
+pub mod robustness;
 pub mod rt;
 pub mod serve;
 pub mod session;

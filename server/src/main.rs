@@ -12,10 +12,21 @@ fn main() {
         }
         Err(e) if e.kind() == ErrorKind::DisplayHelpOnMissingArgumentOrSubcommand => e.exit(),
         Err(e) => {
-            // clap's message is several lines (usage, hints); keep the first, which says it all.
+            // clap's message is several lines: the error (a missing argument's names on the
+            // lines after the first), then a blank line, usage and hints. Keep the error, on
+            // one line.
             let msg = e.to_string();
-            let first = msg.lines().next().unwrap_or("error: bad arguments");
-            eprintln!("{first} (see carpal --help)");
+            let head: Vec<&str> = msg
+                .lines()
+                .take_while(|l| !l.trim().is_empty() && !l.starts_with("Usage:"))
+                .map(str::trim)
+                .collect();
+            let line = if head.is_empty() {
+                "error: bad arguments".to_owned()
+            } else {
+                head.join(" ")
+            };
+            eprintln!("{line} (see carpal --help)");
             std::process::exit(2);
         }
     };

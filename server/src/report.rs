@@ -48,7 +48,8 @@ pub fn write_csv(path: &Path, trace: &Trace) -> Result<(), String> {
 }
 
 /// Colours per controller, the paper's where it has them (blue, green, orange).
-fn colour(kind: ControllerKind) -> RGBColor {
+/// The colour of a controller in every figure.
+pub fn colour(kind: ControllerKind) -> RGBColor {
     match kind {
         ControllerKind::DlfnnNtsmc => RGBColor(31, 90, 200),
         ControllerKind::RbfnnSmc => RGBColor(30, 150, 60),

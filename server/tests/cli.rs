@@ -395,3 +395,136 @@ fn bench_serial_against_the_emulator_reports_its_fields_given_cpu_to_spare() {
     );
     assert_clear_error(&out, "/nonexistent/tty");
 }
+
+/// `carpal robustness` on a small study (clinical plant, a spastic patient, 6 members of 12 s)
+/// with `extra`.
+fn robustness(extra: &[&str]) -> Output {
+    let mut args = vec![
+        "robustness",
+        "--group",
+        "2",
+        "--plant",
+        "clinical",
+        "--patient",
+        "stroke-spastic",
+        "--members",
+        "6",
+        "--duration",
+        "12",
+    ];
+    args.extend_from_slice(extra);
+    carpal(&args)
+}
+
+#[test]
+fn a_robustness_study_in_shards_merges_into_the_single_runs_result_whatever_the_threads() {
+    let whole = robustness(&["--json", "--threads", "1"]);
+    assert_success(&whole);
+    let two_threads = robustness(&["--json", "--threads", "2"]);
+    assert_eq!(whole.stdout, two_threads.stdout);
+    let v: serde_json::Value = serde_json::from_slice(&whole.stdout).unwrap();
+    assert_eq!(v["controllers"].as_array().unwrap().len(), 4);
+    assert_eq!(v["controllers"][0]["controller"], "dlfnn-ntsmc");
+    let rmse = &v["controllers"][3]["joints"][0]["rmse_deg"];
+    for k in ["median", "p90", "median_lo", "median_hi"] {
+        assert!(rmse[k].as_f64().unwrap() > 0.0, "{k}: {rmse}");
+    }
+    assert!(v["controllers"][1]["dlfnn_ntsmc_win_rate"][0].is_number());
+    // Three shards, merged in another order, through their files.
+    let dir = temp_file("unused", "").parent().unwrap().to_owned();
+    let shards: Vec<String> = (1..=3)
+        .map(|k| {
+            let path = dir.join(format!("shard{k}.json")).display().to_string();
+            let s = format!("{k}/3");
+            assert_success(&robustness(&["--shard", &s, "--out", &path]));
+            path
+        })
+        .collect();
+    let merged = carpal(&[
+        "robustness",
+        "merge",
+        &shards[2],
+        &shards[0],
+        &shards[1],
+        "--json",
+    ]);
+    assert_success(&merged);
+    assert_eq!(merged.stdout, whole.stdout);
+    let svg = dir.join("robustness.svg");
+    let plotted = carpal(&[
+        "robustness",
+        "merge",
+        &shards[0],
+        &shards[1],
+        &shards[2],
+        "--plot",
+        svg.to_str().unwrap(),
+    ]);
+    assert_success(&plotted);
+    assert!(String::from_utf8_lossy(&plotted.stdout).contains("DLFNN wins"));
+    assert!(std::fs::read_to_string(&svg).unwrap().contains("<svg"));
+    // A missing shard, a bad shard and a partial that is not one are refused in one line.
+    assert_clear_error(&carpal(&["robustness", "merge", &shards[0]]), "missing");
+    assert_clear_error(&robustness(&["--shard", "4/3", "--out", "x.json"]), "K/N");
+    let junk = temp_file("junk.json", "{}");
+    assert_clear_error(
+        &carpal(&["robustness", "merge", junk.to_str().unwrap()]),
+        "does not parse",
+    );
+    assert_clear_error(&robustness(&["--spread", "1.5"]), "spread");
+}
+
+#[test]
+fn torque_estimate_reports_every_estimator_and_needs_a_patient() {
+    let out = carpal(&[
+        "torque-estimate",
+        "--group",
+        "1",
+        "--patient",
+        "healthy",
+        "--duration",
+        "20",
+        "--json",
+    ]);
+    assert_success(&out);
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let rows = v.as_array().unwrap();
+    assert_eq!(rows.len(), 3);
+    for r in rows {
+        let fe = &r["joints"]["FE"];
+        assert!(fe["correlation"].as_f64().unwrap() > 0.5, "{r}");
+        assert!(fe["true_rms_nm"].as_f64().unwrap() > 0.0);
+    }
+    assert_clear_error(&carpal(&["torque-estimate", "--group", "1"]), "--patient");
+}
+
+#[test]
+fn robust_tuning_spends_its_budget_on_the_population() {
+    let out_file = temp_file("robust.toml", "");
+    let out = carpal(&[
+        "tune",
+        "--controller",
+        "pid",
+        "--budget",
+        "2",
+        "--population",
+        "2",
+        "--statistic",
+        "p90",
+        "--plant",
+        "clinical",
+        "--out",
+        out_file.to_str().unwrap(),
+    ]);
+    assert_success(&out);
+    let text = std::fs::read_to_string(&out_file).unwrap();
+    assert!(
+        text.contains("--population 2 --statistic p90 --spread 0.3"),
+        "{text}"
+    );
+    assert!(String::from_utf8_lossy(&out.stderr).contains("90th-percentile cost over 2 plants"));
+    assert_clear_error(
+        &carpal(&["tune", "--controller", "pid", "--statistic", "p90"]),
+        "--population",
+    );
+}
