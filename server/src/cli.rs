@@ -1,11 +1,13 @@
 //! The command line. Subcommand names, flags and JSON fields are a contract (issue 2).
 
 use crate::experiment::{
-    ControllerArg, ExperimentArgs, PlantArg, Run, TUNING_SEED, gains_for, load_gains, run_one,
+    ControllerArg, ExperimentArgs, PatientArg, PlantArg, Run, TUNING_SEED, gains_for, load_gains,
+    run_one,
 };
 use crate::report;
 use carpal_control::controllers::{ControllerKind, GainPreset, Gains};
 use carpal_control::gains::{JointGainReport, check_params};
+use carpal_control::patient::{PatientParams, PatientPreset};
 use carpal_control::plant::Preset;
 use carpal_control::trajectory::Trajectory;
 use carpal_control::tune::{TuneConfig, tune};
@@ -112,6 +114,16 @@ pub enum Command {
         /// The preset.
         #[arg(long, value_enum, default_value = "nominal")]
         preset: PlantArg,
+    },
+    /// Print a simulated patient preset as a parameter file (TOML), or with --json also its
+    /// true passive and active ranges (docs/patient.md).
+    Patient {
+        /// The preset.
+        #[arg(long, value_enum)]
+        preset: PatientArg,
+        /// Print JSON: the parameters, `passive_range_deg` and `active_range_deg` by joint.
+        #[arg(long)]
+        json: bool,
     },
     /// Check DLFNN-NTSMC parameters against the paper's conditions (eqs 35, 38) and bounds
     /// (eqs 39-40).
@@ -259,6 +271,7 @@ pub fn run(cli: Cli) -> Result<(), String> {
             println!("{}", to_json(&r)?);
             Ok(())
         }
+        Command::Patient { preset, json } => patient_cmd(preset.into(), json),
         Command::Plant { preset } => {
             let p = Preset::from(preset);
             let text = toml::to_string(&p.params())
@@ -270,6 +283,56 @@ pub fn run(cli: Cli) -> Result<(), String> {
             Ok(())
         }
     }
+}
+
+/// `[min, max]` per joint, keyed by joint name.
+#[derive(Serialize)]
+#[allow(non_snake_case)]
+struct RangeByJoint {
+    FE: [f64; 2],
+    AA: [f64; 2],
+    PS: [f64; 2],
+}
+
+impl From<[[f64; 2]; 3]> for RangeByJoint {
+    fn from([fe, aa, ps]: [[f64; 2]; 3]) -> Self {
+        RangeByJoint {
+            FE: fe,
+            AA: aa,
+            PS: ps,
+        }
+    }
+}
+
+/// `carpal patient --json`: the preset's name, its parameters and its true ranges.
+#[derive(Serialize)]
+struct PatientReport {
+    preset: &'static str,
+    #[serde(flatten)]
+    params: PatientParams,
+    passive_range_deg: RangeByJoint,
+    active_range_deg: RangeByJoint,
+}
+
+fn patient_cmd(preset: PatientPreset, json: bool) -> Result<(), String> {
+    let params = preset.params();
+    if json {
+        let rep = PatientReport {
+            preset: preset.name(),
+            params,
+            passive_range_deg: params.passive_range_deg().into(),
+            active_range_deg: params.active_range_deg().into(),
+        };
+        println!("{}", to_json(&rep)?);
+    } else {
+        let text =
+            toml::to_string(&params).map_err(|e| format!("cannot encode the patient: {e}"))?;
+        print!(
+            "# carpal patient --preset {} (docs/patient.md)\n{text}",
+            preset.name()
+        );
+    }
+    Ok(())
 }
 
 fn simulate(

@@ -2,6 +2,7 @@
 
 use carpal_control::controllers::{ControllerKind, Gains};
 use carpal_control::metrics::JointMetrics;
+use carpal_control::patient::{PatientParams, PatientPreset};
 use carpal_control::plant::{PlantParams, Preset};
 use carpal_control::sim::{SimConfig, Trace, run};
 use carpal_control::trajectory::Trajectory;
@@ -31,6 +32,30 @@ impl From<PlantArg> for Preset {
         match p {
             PlantArg::Ideal => Preset::Ideal,
             PlantArg::Nominal => Preset::Nominal,
+        }
+    }
+}
+
+/// Patient preset on the command line (docs/patient.md).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum PatientArg {
+    /// A relaxed healthy wrist, cooperating gently.
+    Healthy,
+    /// Mild post-stroke: stiffer, less extension, mild spasticity, weaker, fatigues.
+    StrokeMild,
+    /// Spastic post-stroke: flexed at rest, little extension, a reflex with a catch.
+    StrokeSpastic,
+    /// Parkinsonian: rigid, 5 Hz rest tremor, no voluntary torque.
+    Parkinsonian,
+}
+
+impl From<PatientArg> for PatientPreset {
+    fn from(p: PatientArg) -> Self {
+        match p {
+            PatientArg::Healthy => PatientPreset::Healthy,
+            PatientArg::StrokeMild => PatientPreset::StrokeMild,
+            PatientArg::StrokeSpastic => PatientPreset::StrokeSpastic,
+            PatientArg::Parkinsonian => PatientPreset::Parkinsonian,
         }
     }
 }
@@ -183,6 +208,14 @@ pub fn load_gains(path: &Path) -> Result<Gains, String> {
     g.validate()
         .map_err(|e| format!("gains file {}: {e}", path.display()))?;
     Ok(g)
+}
+
+/// Read a patient file (TOML, as `carpal patient` prints it) and check its parameters.
+pub fn load_patient(path: &Path) -> Result<PatientParams, String> {
+    let p: PatientParams = read_toml("patient file", path)?;
+    p.validate()
+        .map_err(|e| format!("patient file {}: {e}", path.display()))?;
+    Ok(p)
 }
 
 /// The gains to use for `kind`: from one of `files` if any is for `kind`, else the default.

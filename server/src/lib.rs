@@ -2,7 +2,7 @@
 //!
 //! Layout:
 //! - [`cli`]: the command line (clap) and the offline subcommands `simulate`, `compare`,
-//!   `tune`, `gains`, `bench` and `devsim`.
+//!   `tune`, `gains`, `bench`, `plant`, `patient` and `devsim`.
 //! - [`serve`]: `carpal serve`, the session server: opens the database, starts the control
 //!   thread, the recorder and the HTTP server, and stops them in order.
 //! - [`rt`]: the control thread (absolute 1 ms deadlines, SCHED_FIFO when permitted, the safety

@@ -197,6 +197,75 @@ fn a_printed_plant_file_reproduces_the_preset_exactly() {
 }
 
 #[test]
+fn patient_json_states_the_true_ranges_by_joint() {
+    let out = carpal(&["patient", "--preset", "stroke-spastic", "--json"]);
+    assert_success(&out);
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).expect("one JSON object");
+    assert_eq!(v["preset"], "stroke-spastic");
+    for key in ["passive_range_deg", "active_range_deg"] {
+        for j in ["FE", "AA", "PS"] {
+            let r = v[key][j]
+                .as_array()
+                .unwrap_or_else(|| panic!("{key}.{j} in {v}"));
+            assert_eq!(r.len(), 2, "{key}.{j}: {r:?}");
+            let (lo, hi) = (r[0].as_f64().unwrap(), r[1].as_f64().unwrap());
+            assert!(lo < hi, "{key}.{j}: {r:?}");
+        }
+    }
+    // The spastic wrist has lost extension: FE passive max below the healthy 71°.
+    assert!(v["passive_range_deg"]["FE"][1].as_f64().unwrap() < 71.0);
+    assert!(v["joints"][0]["reflex"]["catch_hold_s"].is_number(), "{v}");
+}
+
+#[test]
+fn printed_patient_files_are_the_presets_and_load_back() {
+    use carpal_control::patient::PatientPreset;
+    use carpal_server::experiment::load_patient;
+    for preset in PatientPreset::ALL {
+        let out = carpal(&["patient", "--preset", preset.name()]);
+        assert_success(&out);
+        let text = String::from_utf8(out.stdout).unwrap();
+        assert!(
+            text.starts_with(&format!(
+                "# carpal patient --preset {} (docs/patient.md)\n",
+                preset.name()
+            )),
+            "{text}"
+        );
+        let p = temp_file(&format!("patient-{}.toml", preset.name()), &text);
+        assert_eq!(
+            load_patient(&p).unwrap(),
+            preset.params(),
+            "{}",
+            preset.name()
+        );
+    }
+    let bad = temp_file(
+        "bad-patient.toml",
+        &String::from_utf8(carpal(&["patient", "--preset", "healthy"]).stdout)
+            .unwrap()
+            .replacen(
+                "passive_range_deg = [-73.0, 71.0]",
+                "passive_range_deg = [71.0, -73.0]",
+                1,
+            ),
+    );
+    let e = load_patient(&bad).unwrap_err();
+    assert!(
+        e.contains("patient file") && e.contains("joints.FE.passive_range_deg min must be < max"),
+        "{e}"
+    );
+    let unknown = temp_file("unknown-patient.toml", "spasticity = 1\n");
+    let e = load_patient(&unknown).unwrap_err();
+    assert!(
+        e.contains("patient file") && e.contains("does not parse"),
+        "{e}"
+    );
+    let out = carpal(&["patient", "--preset", "zombie"]);
+    assert!(!out.status.success());
+}
+
+#[test]
 fn printed_gains_files_are_the_defaults_and_load_back() {
     use carpal_control::controllers::{ControllerKind, Gains};
     for k in ControllerKind::ALL {
