@@ -1754,3 +1754,59 @@ mod tests {
         assert!(std::mem::size_of::<Patient>() < 32 * 1024);
     }
 }
+
+#[cfg(test)]
+mod stability {
+    use super::*;
+
+    /// A joint of the plant's lightest inertia driven only by the patient's torque, held over
+    /// each 1 ms period and integrated as the plant does (semi-implicit Euler, 2 sub-steps),
+    /// with `extra_c` N·m·s/rad of robot damping: released beyond a passive limit, it comes
+    /// back inside the range and settles instead of ringing up (the last second's peak speed is
+    /// under a tenth of the whole run's).
+    fn release(preset: PatientPreset, j: usize, extra_c: f64, offset_deg: f64) -> (f64, f64) {
+        let mut p = preset.params();
+        p.voluntary.mode = VoluntaryMode::Off;
+        p.tremor = None;
+        let inertia = 1.5e-3;
+        let mut pat = Patient::new(p, 1e-3, 1);
+        let [lo, hi] = p.joints[j].passive_range_deg;
+        let mut th = [0.0f64; 3];
+        th[j] = if offset_deg > 0.0 {
+            hi + offset_deg
+        } else {
+            lo + offset_deg
+        };
+        let mut om = [0.0f64; 3];
+        let (mut peak, mut peak_late) = (0.0f64, 0.0f64);
+        for k in 0..3000 {
+            let t = pat.step(k as f64 * 1e-3, &th, &om, &th).total_nm()[j];
+            for _ in 0..2 {
+                let torque = t - extra_c * om[j] * DEG;
+                om[j] += 0.5e-3 * torque / inertia / DEG;
+                th[j] += 0.5e-3 * om[j];
+            }
+            peak = peak.max(om[j].abs());
+            if k >= 2000 {
+                peak_late = peak_late.max(om[j].abs());
+            }
+        }
+        (th[j], peak_late / peak)
+    }
+
+    #[test]
+    fn a_joint_released_beyond_a_limit_settles_inside_the_range() {
+        for preset in PatientPreset::ALL {
+            for j in 0..JOINTS {
+                for (extra_c, offset) in [(0.0, 10.0), (0.0, -10.0), (0.3, 30.0), (0.3, -30.0)] {
+                    let (th, late) = release(preset, j, extra_c, offset);
+                    let [lo, hi] = preset.params().joints[j].passive_range_deg;
+                    assert!(
+                        th > lo && th < hi && late < 0.1,
+                        "{preset:?} joint {j}, c {extra_c}, {offset}° out: θ {th}, last second's peak |ω| {late} of the first's"
+                    );
+                }
+            }
+        }
+    }
+}
