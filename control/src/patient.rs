@@ -114,12 +114,13 @@ pub struct LongLatencyParams {
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct PatientJointParams {
-    /// True passive range [min, max] (deg): where the end-feel reaches `end_moment_nm`.
+    /// True passive range [min, max] (deg), min < max, containing 0 (neutral): where the
+    /// end-feel reaches `end_moment_nm`.
     pub passive_range_deg: [f64; 2],
     /// True active range [min, max] (deg), inside the passive range: how far the patient's
     /// own effort aims in the `reach-limits` mode.
     pub active_range_deg: [f64; 2],
-    /// Resting posture (deg): where the linear passive spring is relaxed.
+    /// Resting posture (deg), inside the passive range: where the linear spring is relaxed.
     pub rest_deg: f64,
     /// Linear passive stiffness K0 about the resting posture (N·m/rad), >= 0.
     pub stiffness_nm_per_rad: f64,
