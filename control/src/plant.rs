@@ -291,55 +291,204 @@ impl PlantParams {
         self.joints.map(|j| j.p0_bar)
     }
 
-    /// Check the parameters for physical sense; the message names the field.
+    /// Check every field for physical sense; the message is one line and names the field
+    /// ("plant: valve.p_min_bar must be finite, got NaN"). A plant that passes cannot make
+    /// [`Plant::new`] or [`Plant::step`] panic, hang or allocate, and keeps its state finite
+    /// for finite commands: every value is finite, the ranges are
+    ///
+    /// - `dt_s` in [[`DT_MIN_S`], [`DT_MAX_S`]] s, `substeps` in 1..=[`MAX_SUBSTEPS`];
+    /// - muscle: F1 > 0, F0, K0, K1, the damping ratio, the relax factor and x0 ≥ 0, and
+    ///   F1 > K1·x0 (else ρ1 and M* ≤ 0: more pressure would turn the joint the wrong way);
+    /// - per joint: r, J, stop in (0, 180] deg > 0; m·g·l, the patient's stiffness and damping,
+    ///   the spasticity damping and threshold ≥ 0; P0 strictly inside the valve range;
+    /// - valve: p_min ≥ 0, p_max > p_min, delay and τ ≥ 0, delay < [`MAX_DELAY_STEPS`] periods;
+    /// - hysteresis (when present): every weight in [0, 1], γ0 + Σγi = 1 within
+    ///   [`HYSTERESIS_WEIGHT_TOL`], every half-width ≥ 0;
+    /// - creep (when present): amplitude in [0, 1], τ > 0;
+    /// - coupling in [0, 1);
+    /// - IMU: period in [dt_s, 1] s, latency ≥ 0 and < [`MAX_IMU_LATENCY_STEPS`] periods,
+    ///   quanta and noise ≥ 0.
     pub fn validate(&self) -> Result<(), String> {
-        let pos = |v: f64, name: &str| {
-            if v.is_finite() && v > 0.0 {
-                Ok(())
-            } else {
-                Err(format!("plant: {name} must be finite and > 0, got {v}"))
-            }
-        };
-        let nonneg = |v: f64, name: &str| {
-            if v.is_finite() && v >= 0.0 {
-                Ok(())
-            } else {
-                Err(format!("plant: {name} must be finite and >= 0, got {v}"))
-            }
-        };
-        pos(self.dt_s, "dt_s")?;
-        if self.substeps == 0 {
-            return Err("plant: substeps must be >= 1".into());
-        }
-        pos(self.muscle.f1_n_per_bar, "muscle.f1_n_per_bar")?;
-        nonneg(self.muscle.k1_n_per_mm_bar, "muscle.k1_n_per_mm_bar")?;
-        nonneg(self.muscle.b_contract_ratio_s, "muscle.b_contract_ratio_s")?;
-        for j in &self.joints {
-            pos(j.r_m, "joints.r_m")?;
-            pos(j.inertia_kg_m2, "joints.inertia_kg_m2")?;
-            nonneg(j.p0_bar, "joints.p0_bar")?;
-            pos(j.stop_deg, "joints.stop_deg")?;
-        }
-        nonneg(self.valve.delay_s, "valve.delay_s")?;
-        nonneg(self.valve.tau_s, "valve.tau_s")?;
-        if (self.valve.delay_s / self.dt_s).round() as usize >= MAX_DELAY_STEPS {
+        check(
+            "dt_s",
+            self.dt_s,
+            (DT_MIN_S..=DT_MAX_S).contains(&self.dt_s),
+            &format!("in [{DT_MIN_S}, {DT_MAX_S}] s"),
+        )?;
+        if !(1..=MAX_SUBSTEPS).contains(&self.substeps) {
             return Err(format!(
-                "plant: valve.delay_s must be < {} periods",
-                MAX_DELAY_STEPS
+                "plant: substeps must be in 1..={MAX_SUBSTEPS}, got {}",
+                self.substeps
             ));
         }
-        if (self.imu.latency_s / self.dt_s).round() as usize >= MAX_IMU_LATENCY_STEPS {
-            return Err(format!(
-                "plant: imu.latency_s must be < {} periods",
-                MAX_IMU_LATENCY_STEPS
-            ));
+        self.validate_muscle()?;
+        let v = &self.valve;
+        nonneg("valve.p_min_bar", v.p_min_bar)?;
+        check(
+            "valve.p_max_bar",
+            v.p_max_bar,
+            v.p_max_bar > v.p_min_bar,
+            &format!("> valve.p_min_bar ({})", v.p_min_bar),
+        )?;
+        nonneg("valve.delay_s", v.delay_s)?;
+        periods_below("valve.delay_s", v.delay_s, self.dt_s, MAX_DELAY_STEPS)?;
+        nonneg("valve.tau_s", v.tau_s)?;
+        for (j, jp) in self.joints.iter().enumerate() {
+            self.validate_joint(j, jp)?;
         }
-        pos(self.imu.period_s, "imu.period_s")?;
-        if self.valve.p_max_bar <= self.valve.p_min_bar {
-            return Err("plant: valve.p_max_bar must exceed valve.p_min_bar".into());
+        if let Some(h) = &self.hysteresis {
+            validate_hysteresis(h)?;
+        }
+        if let Some(c) = &self.creep {
+            unit("creep.amplitude", c.amplitude)?;
+            pos("creep.tau_s", c.tau_s)?;
+        }
+        check(
+            "coupling_fe_aa",
+            self.coupling_fe_aa,
+            (0.0..1.0).contains(&self.coupling_fe_aa),
+            "in [0, 1)",
+        )?;
+        let imu = &self.imu;
+        // ideal() sets the period to dt_s exactly; a relative margin keeps a period written
+        // as a decimal that rounds a hair below dt_s from being refused.
+        check(
+            "imu.period_s",
+            imu.period_s,
+            imu.period_s >= self.dt_s * (1.0 - 1e-9) && imu.period_s <= 1.0,
+            &format!("in [dt_s ({}), 1] s", self.dt_s),
+        )?;
+        nonneg("imu.latency_s", imu.latency_s)?;
+        periods_below(
+            "imu.latency_s",
+            imu.latency_s,
+            self.dt_s,
+            MAX_IMU_LATENCY_STEPS,
+        )?;
+        nonneg("imu.angle_quantum_deg", imu.angle_quantum_deg)?;
+        nonneg("imu.angle_noise_deg", imu.angle_noise_deg)?;
+        nonneg("imu.rate_quantum_deg_s", imu.rate_quantum_deg_s)?;
+        nonneg("imu.rate_noise_deg_s", imu.rate_noise_deg_s)?;
+        Ok(())
+    }
+
+    /// The muscle part of [`PlantParams::validate`].
+    fn validate_muscle(&self) -> Result<(), String> {
+        let m = &self.muscle;
+        nonneg("muscle.f0_n", m.f0_n)?;
+        pos("muscle.f1_n_per_bar", m.f1_n_per_bar)?;
+        nonneg("muscle.k0_n_per_mm", m.k0_n_per_mm)?;
+        nonneg("muscle.k1_n_per_mm_bar", m.k1_n_per_mm_bar)?;
+        nonneg("muscle.b_contract_ratio_s", m.b_contract_ratio_s)?;
+        nonneg("muscle.b_relax_factor", m.b_relax_factor)?;
+        nonneg("muscle.x0_mm", m.x0_mm)?;
+        // ρ1 = 2r(F1 − K1·x0) > 0 (eq 9), in N/bar: F1 (N/bar) against K1 (N/mm/bar)·x0 (mm).
+        if m.f1_n_per_bar <= m.k1_n_per_mm_bar * m.x0_mm {
+            return Err(format!(
+                "plant: muscle.x0_mm must be < muscle.f1_n_per_bar / muscle.k1_n_per_mm_bar = {} mm (else M* <= 0), got {}",
+                m.f1_n_per_bar / m.k1_n_per_mm_bar,
+                m.x0_mm
+            ));
         }
         Ok(())
     }
+
+    /// Joint `j`'s part of [`PlantParams::validate`] (after the valve's).
+    fn validate_joint(&self, j: usize, jp: &JointParams) -> Result<(), String> {
+        let name = |f: &str| format!("joints[{j}].{f}");
+        pos(&name("r_m"), jp.r_m)?;
+        pos(&name("inertia_kg_m2"), jp.inertia_kg_m2)?;
+        nonneg(&name("mgl_nm"), jp.mgl_nm)?;
+        let v = &self.valve;
+        check(
+            &name("p0_bar"),
+            jp.p0_bar,
+            jp.p0_bar > v.p_min_bar && jp.p0_bar < v.p_max_bar,
+            &format!(
+                "inside (valve.p_min_bar, valve.p_max_bar) = ({}, {})",
+                v.p_min_bar, v.p_max_bar
+            ),
+        )?;
+        nonneg(&name("patient_k_nm_per_rad"), jp.patient_k_nm_per_rad)?;
+        nonneg(&name("patient_c_nms_per_rad"), jp.patient_c_nms_per_rad)?;
+        nonneg(
+            &name("spasticity_c_nms_per_rad"),
+            jp.spasticity_c_nms_per_rad,
+        )?;
+        nonneg(
+            &name("spasticity_threshold_deg_s"),
+            jp.spasticity_threshold_deg_s,
+        )?;
+        check(
+            &name("stop_deg"),
+            jp.stop_deg,
+            jp.stop_deg > 0.0 && jp.stop_deg <= 180.0,
+            "in (0, 180] deg",
+        )
+    }
+}
+
+/// Shortest sampling period a plant file may ask for (s): 10 kHz.
+pub const DT_MIN_S: f64 = 1e-4;
+/// Longest sampling period a plant file may ask for (s): 10 Hz.
+pub const DT_MAX_S: f64 = 0.1;
+/// Most integration sub-steps per period a plant file may ask for.
+pub const MAX_SUBSTEPS: u32 = 100;
+/// How far γ0 + Σγi may be from 1.
+pub const HYSTERESIS_WEIGHT_TOL: f64 = 1e-9;
+
+/// `Ok` if `v` is finite and `ok`; else "plant: {name} must be finite" or "… must be {req}",
+/// with the value.
+fn check(name: &str, v: f64, ok: bool, req: &str) -> Result<(), String> {
+    if !v.is_finite() {
+        Err(format!("plant: {name} must be finite, got {v}"))
+    } else if !ok {
+        Err(format!("plant: {name} must be {req}, got {v}"))
+    } else {
+        Ok(())
+    }
+}
+
+fn pos(name: &str, v: f64) -> Result<(), String> {
+    check(name, v, v > 0.0, "> 0")
+}
+
+fn nonneg(name: &str, v: f64) -> Result<(), String> {
+    check(name, v, v >= 0.0, ">= 0")
+}
+
+fn unit(name: &str, v: f64) -> Result<(), String> {
+    check(name, v, (0.0..=1.0).contains(&v), "in [0, 1]")
+}
+
+/// A finite, non-negative time `v` must round to fewer than `max` periods of `dt`.
+fn periods_below(name: &str, v: f64, dt: f64, max: usize) -> Result<(), String> {
+    let n = (v / dt).round();
+    if n < max as f64 {
+        Ok(())
+    } else {
+        Err(format!(
+            "plant: {name} must be < {max} periods of dt_s ({dt} s), got {v} s ({n} periods)"
+        ))
+    }
+}
+
+/// The hysteresis part of [`PlantParams::validate`].
+fn validate_hysteresis(h: &HysteresisParams) -> Result<(), String> {
+    unit("hysteresis.linear_weight", h.linear_weight)?;
+    for (i, &w) in h.play_weights.iter().enumerate() {
+        unit(&format!("hysteresis.play_weights[{i}]"), w)?;
+    }
+    let sum = h.linear_weight + h.play_weights.iter().sum::<f64>();
+    if (sum - 1.0).abs() > HYSTERESIS_WEIGHT_TOL {
+        return Err(format!(
+            "plant: hysteresis.linear_weight + hysteresis.play_weights must sum to 1 (within {HYSTERESIS_WEIGHT_TOL}), got {sum}"
+        ));
+    }
+    for (i, &r) in h.play_half_width_bar.iter().enumerate() {
+        nonneg(&format!("hysteresis.play_half_width_bar[{i}]"), r)?;
+    }
+    Ok(())
 }
 
 /// The true mechanical state of one joint.
@@ -750,6 +899,259 @@ mod tests {
         };
         assert_eq!(run(5), run(5));
         assert_ne!(run(5), run(6));
+    }
+
+    /// One plant field: its name in messages, where it lives, and values it must refuse
+    /// besides NaN and ±inf (which every field refuses).
+    type Field = (
+        &'static str,
+        fn(&mut PlantParams) -> &mut f64,
+        &'static [f64],
+    );
+
+    /// The per-joint fields, for each joint.
+    type JointField = (
+        &'static str,
+        fn(&mut JointParams) -> &mut f64,
+        &'static [f64],
+    );
+
+    const NEG: &[f64] = &[-1e-9, -1.0];
+
+    type Getter = Box<dyn Fn(&mut PlantParams) -> &mut f64>;
+
+    /// Boxes a getter, giving the closure the signature to infer its lifetimes from.
+    fn getter(f: impl Fn(&mut PlantParams) -> &mut f64 + 'static) -> Getter {
+        Box::new(f)
+    }
+
+    fn plant_fields() -> Vec<(String, Getter, Vec<f64>)> {
+        let scalars: &[Field] = &[
+            ("dt_s", |p| &mut p.dt_s, &[0.0, -1e-3, 1e-9, 1e-15, 0.2]),
+            ("muscle.f0_n", |p| &mut p.muscle.f0_n, NEG),
+            (
+                "muscle.f1_n_per_bar",
+                |p| &mut p.muscle.f1_n_per_bar,
+                &[0.0, -23.3],
+            ),
+            ("muscle.k0_n_per_mm", |p| &mut p.muscle.k0_n_per_mm, NEG),
+            (
+                "muscle.k1_n_per_mm_bar",
+                |p| &mut p.muscle.k1_n_per_mm_bar,
+                NEG,
+            ),
+            (
+                "muscle.b_contract_ratio_s",
+                |p| &mut p.muscle.b_contract_ratio_s,
+                NEG,
+            ),
+            (
+                "muscle.b_relax_factor",
+                |p| &mut p.muscle.b_relax_factor,
+                NEG,
+            ),
+            // F1/K1 = 23.3 mm: at or past it M* <= 0.
+            ("muscle.x0_mm", |p| &mut p.muscle.x0_mm, &[-1.0, 23.3, 30.0]),
+            (
+                "valve.delay_s",
+                |p| &mut p.valve.delay_s,
+                &[-0.01, 0.256, 10.0],
+            ),
+            ("valve.tau_s", |p| &mut p.valve.tau_s, NEG),
+            ("valve.p_min_bar", |p| &mut p.valve.p_min_bar, &[-1.0]),
+            // p_max at or below p_min (0 in the nominal plant).
+            ("valve.p_max_bar", |p| &mut p.valve.p_max_bar, &[0.0, -1.0]),
+            (
+                "coupling_fe_aa",
+                |p| &mut p.coupling_fe_aa,
+                &[-0.1, 1.0, 2.0],
+            ),
+            // dt_s = 1 ms.
+            (
+                "imu.period_s",
+                |p| &mut p.imu.period_s,
+                &[0.0, -1.0, 5e-4, 2.0],
+            ),
+            (
+                "imu.latency_s",
+                |p| &mut p.imu.latency_s,
+                &[-1e-3, 0.064, 1e3],
+            ),
+            (
+                "imu.angle_quantum_deg",
+                |p| &mut p.imu.angle_quantum_deg,
+                NEG,
+            ),
+            ("imu.angle_noise_deg", |p| &mut p.imu.angle_noise_deg, NEG),
+            (
+                "imu.rate_quantum_deg_s",
+                |p| &mut p.imu.rate_quantum_deg_s,
+                NEG,
+            ),
+            ("imu.rate_noise_deg_s", |p| &mut p.imu.rate_noise_deg_s, NEG),
+            (
+                "creep.amplitude",
+                |p| &mut p.creep.as_mut().unwrap().amplitude,
+                &[-0.1, 1.5],
+            ),
+            (
+                "creep.tau_s",
+                |p| &mut p.creep.as_mut().unwrap().tau_s,
+                &[0.0, -30.0],
+            ),
+            (
+                "hysteresis.linear_weight",
+                |p| &mut p.hysteresis.as_mut().unwrap().linear_weight,
+                &[-0.4, 1.4],
+            ),
+        ];
+        let joint: &[JointField] = &[
+            ("r_m", |j| &mut j.r_m, &[0.0, -0.02]),
+            ("inertia_kg_m2", |j| &mut j.inertia_kg_m2, &[0.0, -1.0]),
+            ("mgl_nm", |j| &mut j.mgl_nm, NEG),
+            // Strictly inside the valve range [0, 6] bar.
+            ("p0_bar", |j| &mut j.p0_bar, &[0.0, 6.0, -1.0, 7.0]),
+            ("patient_k_nm_per_rad", |j| &mut j.patient_k_nm_per_rad, NEG),
+            (
+                "patient_c_nms_per_rad",
+                |j| &mut j.patient_c_nms_per_rad,
+                NEG,
+            ),
+            (
+                "spasticity_c_nms_per_rad",
+                |j| &mut j.spasticity_c_nms_per_rad,
+                NEG,
+            ),
+            (
+                "spasticity_threshold_deg_s",
+                |j| &mut j.spasticity_threshold_deg_s,
+                NEG,
+            ),
+            ("stop_deg", |j| &mut j.stop_deg, &[0.0, -45.0, 181.0]),
+        ];
+        let mut out: Vec<(String, Getter, Vec<f64>)> = Vec::new();
+        for &(name, get, bad) in scalars {
+            out.push((name.to_owned(), getter(get), bad.to_vec()));
+        }
+        for j in 0..JOINTS {
+            for &(name, get, bad) in joint {
+                out.push((
+                    format!("joints[{j}].{name}"),
+                    getter(move |p| get(&mut p.joints[j])),
+                    bad.to_vec(),
+                ));
+            }
+        }
+        for i in 0..PLAYS {
+            // A play weight off its place breaks the sum, which the message names too; these
+            // values fail the [0, 1] range first.
+            out.push((
+                format!("hysteresis.play_weights[{i}]"),
+                getter(move |p| &mut p.hysteresis.as_mut().unwrap().play_weights[i]),
+                vec![-0.2, 1.2],
+            ));
+            out.push((
+                format!("hysteresis.play_half_width_bar[{i}]"),
+                getter(move |p| &mut p.hysteresis.as_mut().unwrap().play_half_width_bar[i]),
+                vec![-1.0, -1e-9],
+            ));
+        }
+        out
+    }
+
+    #[test]
+    fn every_field_refuses_nan_inf_and_out_of_range_values_by_name() {
+        let fields = plant_fields();
+        // Every f64 of PlantParams: 7 muscle + 9 × 3 joint + 4 valve + 7 hysteresis + 2 creep
+        // + 6 IMU + coupling + dt_s.
+        assert_eq!(fields.len(), 7 + 9 * 3 + 4 + 7 + 2 + 6 + 1 + 1);
+        for (name, get, bad) in &fields {
+            let mut ok = PlantParams::nominal();
+            // The field is where the table says: the preset's value read back validates.
+            let v = *get(&mut ok);
+            assert!(v.is_finite(), "{name}");
+            assert_eq!(ok.validate(), Ok(()), "{name}");
+            for x in [f64::NAN, f64::INFINITY, f64::NEG_INFINITY]
+                .into_iter()
+                .chain(bad.iter().copied())
+            {
+                let mut p = PlantParams::nominal();
+                *get(&mut p) = x;
+                let msg = p.validate().expect_err(&format!("{name} = {x} accepted"));
+                assert!(
+                    msg.starts_with(&format!("plant: {name} must be ")),
+                    "{name} = {x}: {msg}"
+                );
+                assert_eq!(msg.lines().count(), 1, "{msg}");
+                if !x.is_finite() {
+                    assert!(msg.contains("must be finite, got"), "{msg}");
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn substeps_are_one_to_a_hundred() {
+        for n in [0, 101, u32::MAX] {
+            let p = PlantParams {
+                substeps: n,
+                ..PlantParams::nominal()
+            };
+            let msg = p.validate().unwrap_err();
+            assert_eq!(msg, format!("plant: substeps must be in 1..=100, got {n}"));
+        }
+        for n in [1, 100] {
+            let p = PlantParams {
+                substeps: n,
+                ..PlantParams::nominal()
+            };
+            assert_eq!(p.validate(), Ok(()));
+        }
+    }
+
+    #[test]
+    fn hysteresis_weights_must_sum_to_one() {
+        let mut p = PlantParams::nominal();
+        p.hysteresis.as_mut().unwrap().linear_weight = 0.5;
+        let msg = p.validate().unwrap_err();
+        assert!(
+            msg.starts_with(
+                "plant: hysteresis.linear_weight + hysteresis.play_weights must sum to 1"
+            ),
+            "{msg}"
+        );
+        // Off by less than the tolerance: accepted. Without hysteresis the weights are moot.
+        p.hysteresis.as_mut().unwrap().linear_weight = 0.4 + 1e-12;
+        assert_eq!(p.validate(), Ok(()));
+        let ideal = PlantParams::ideal();
+        assert!(ideal.hysteresis.is_none() && ideal.creep.is_none());
+        assert_eq!(ideal.validate(), Ok(()));
+    }
+
+    #[test]
+    fn the_edges_of_the_ranges_are_accepted() {
+        let mut p = PlantParams::nominal();
+        p.dt_s = DT_MIN_S;
+        p.imu.latency_s = 0.0;
+        p.valve.delay_s = 0.0;
+        assert_eq!(p.validate(), Ok(()));
+        let mut p = PlantParams::nominal();
+        p.dt_s = DT_MAX_S;
+        p.imu.period_s = DT_MAX_S;
+        p.valve.delay_s = 0.0;
+        p.imu.latency_s = 0.0;
+        assert_eq!(p.validate(), Ok(()));
+        let mut p = PlantParams::nominal();
+        p.muscle.k1_n_per_mm_bar = 0.0; // no x0 limit then
+        p.muscle.x0_mm = 1e3;
+        p.creep.as_mut().unwrap().amplitude = 1.0;
+        p.imu.period_s = 1.0;
+        p.hysteresis = Some(HysteresisParams {
+            linear_weight: 1.0,
+            play_weights: [0.0; PLAYS],
+            play_half_width_bar: [0.0; PLAYS],
+        });
+        assert_eq!(p.validate(), Ok(()));
     }
 
     #[test]
