@@ -146,7 +146,9 @@ impl Gains {
     /// Check the parameters against the loop they will run in (e.g. observer gain × period).
     pub fn validate_for(&self, setup: &LoopSetup) -> Result<(), String> {
         match self {
-            Gains::DlfnnNtsmc(p) => p.validate(),
+            Gains::DlfnnNtsmc(p) => p
+                .validate()
+                .and_then(|()| crate::baseline::check_setup(setup)),
             Gains::RbfnnSmc(p) => p.validate_for(setup),
             Gains::DoIsmc(p) => p.validate_for(setup),
             Gains::Pid(p) => p.validate_for(setup),

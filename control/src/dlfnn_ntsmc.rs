@@ -56,7 +56,10 @@ impl DlfnnNtsmcParams {
         }
     }
 
-    /// Check every parameter; the message names the field.
+    /// Check every parameter; the message names the field. Besides ranges (finite, 1 < α < 2,
+    /// β > 1, gains > 0), the surface must satisfy eq 35 to [`crate::gains::GAIN_CHECK_TOL`]:
+    /// â is not free, and a file with a stale â is refused with the residual rather than
+    /// run with a jump in s.
     pub fn validate(&self) -> Result<(), String> {
         let s = &self.surface;
         let pos = |v: f64, name: &str| {
@@ -94,10 +97,15 @@ impl DlfnnNtsmcParams {
         pos(s.a_hat, "surface.a_hat")?;
         pos(s.b_hat, "surface.b_hat")?;
         pos(s.l_deg, "surface.l_deg")?;
-        for j in 0..JOINTS {
-            pos(self.k1[j], "k1")?;
-            pos(self.k2[j], "k2")?;
-            pos(self.k3[j], "k3")?;
+        // Eq 35 (s continuous at |e1| = l): a file whose â does not follow from a, b, b̂, α,
+        // β, l puts a jump into s at every crossing of l (4.58 °/s for the default's α moved to
+        // 1.0000000001 with its â kept).
+        crate::gains::require_continuity(s)?;
+        for j in crate::joint::Joint::ALL {
+            let i = j.index();
+            for (v, name) in [(self.k1[i], "k1"), (self.k2[i], "k2"), (self.k3[i], "k3")] {
+                pos(v, &format!("{name} for {}", j.name()))?;
+            }
         }
         nonneg(self.kp, "kp")?;
         nonneg(self.kv, "kv")?;
@@ -335,6 +343,44 @@ mod tests {
         // FE is on the outer branch (|e1| = 0.9 > l), AA on the inner one (|e1| = 0.05).
         assert!((y.theta_deg[0] - r.theta_deg[0]).abs() > sp.l_deg);
         assert!((y.theta_deg[1] - r.theta_deg[1]).abs() < sp.l_deg);
+    }
+
+    #[test]
+    fn validate_holds_the_surface_to_eq_35() {
+        assert_eq!(DlfnnNtsmcParams::paper().validate(), Ok(()));
+        assert_eq!(DlfnnNtsmcParams::default().validate(), Ok(()));
+        assert_eq!(DlfnnNtsmcParams::tuning_start().validate(), Ok(()));
+        // α nudged inside (1, 2) with the default's â kept: s jumps by 4.58 °/s at |e1| = l.
+        let mut p = DlfnnNtsmcParams::default();
+        p.surface.alpha = 1.0000000001;
+        let msg = p.validate().unwrap_err();
+        assert!(msg.starts_with("dlfnn-ntsmc: surface.a_hat = "), "{msg}");
+        assert!(
+            msg.contains("breaks eq 35") && msg.contains("residual +4.58"),
+            "{msg}"
+        );
+        // The â the message offers makes the file valid.
+        let offered: f64 = msg.rsplit("a_hat = ").next().unwrap().parse().unwrap();
+        p.surface.a_hat = offered;
+        assert_eq!(p.validate(), Ok(()));
+        // Non-finite or negative values are refused by name first.
+        for (edit, field) in [
+            (
+                (|p: &mut DlfnnNtsmcParams| p.surface.b = f64::NAN) as fn(&mut _),
+                "surface.b",
+            ),
+            (|p| p.surface.l_deg = f64::INFINITY, "surface.l_deg"),
+            (|p| p.k3[2] = -1.0, "k3 for PS"),
+            (|p| p.kp = f64::NAN, "kp"),
+            (|p| p.dlfnn.eta_w = -1.0, "dlfnn.eta_w"),
+            (|p| p.dlfnn.y4_init_bar = f64::INFINITY, "dlfnn.y4_init_bar"),
+            (|p| p.centres_omega_deg_s[1][3] = f64::NAN, "centres"),
+        ] {
+            let mut p = DlfnnNtsmcParams::default();
+            edit(&mut p);
+            let msg = p.validate().unwrap_err();
+            assert!(msg.starts_with(&format!("dlfnn-ntsmc: {field}")), "{msg}");
+        }
     }
 
     #[test]

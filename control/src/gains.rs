@@ -75,6 +75,24 @@ fn two_term_bound(g1: f64, g2: f64, alpha: f64, beta: f64) -> f64 {
         + 2f64.powf((1.0 - beta) / 2.0) / (g2 * (beta - 1.0))
 }
 
+/// Eq 35 as a requirement: `Ok` when the surface is continuous at |e1| = l to
+/// [`GAIN_CHECK_TOL`] (the [`JointGainReport::continuous`] test), else a one-line message
+/// with the residual, the tolerance and the â eq 35 gives. `DlfnnNtsmcParams::validate` calls
+/// it, so no controller runs with a jump in s.
+pub fn require_continuity(p: &SurfaceParams) -> Result<(), String> {
+    let (outer, inner, _, _) = sides(p);
+    let residual = outer - inner;
+    let tol = GAIN_CHECK_TOL * (1.0 + outer.abs());
+    if residual.is_finite() && residual.abs() <= tol {
+        return Ok(());
+    }
+    Err(format!(
+        "dlfnn-ntsmc: surface.a_hat = {} breaks eq 35 (s continuous at |e1| = l_deg given a, b, b_hat, alpha, beta, l_deg): residual {residual:+.4e} deg/s, tolerance {tol:.3e}; eq 35 gives a_hat = {}",
+        p.a_hat,
+        p.continuous_a_hat()
+    ))
+}
+
 /// [`check_joint`] for every joint of a DLFNN-NTSMC parameter set.
 pub fn check_params(p: &crate::dlfnn_ntsmc::DlfnnNtsmcParams) -> [JointGainReport; crate::JOINTS] {
     std::array::from_fn(|j| {
