@@ -16,6 +16,10 @@ pub const DEFAULT_SEED: u64 = 2026;
 pub const TUNING_SEED: u64 = 7;
 /// Longest offline run (s).
 pub const MAX_DURATION_S: f64 = 3600.0;
+/// Most control periods an offline run may have: an hour at 1 kHz. The trace keeps 24
+/// signals of every period (192 bytes), so this bounds it at 691 MB; a plant file's shorter
+/// dt_s must come with a shorter --duration.
+pub const MAX_STEPS: usize = 3_600_000;
 
 /// Plant preset on the command line.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
@@ -142,8 +146,10 @@ impl ExperimentArgs {
     /// The closed-loop experiment these arguments describe.
     pub fn sim_config(&self) -> Result<SimConfig, String> {
         let trajectory = Trajectory::group(self.group).expect("clap keeps the group in 1..=3");
+        let plant = self.plant_params()?;
+        check_steps(self.duration_s, plant.dt_s)?;
         Ok(SimConfig::new(
-            self.plant_params()?,
+            plant,
             trajectory,
             self.duration_s,
             self.seed,
@@ -157,6 +163,18 @@ impl ExperimentArgs {
             },
         ))
     }
+}
+
+/// Refuse a run of more than [`MAX_STEPS`] periods (SimConfig::steps rounds duration/dt the
+/// same way), before anything is allocated for it.
+fn check_steps(duration_s: f64, dt_s: f64) -> Result<(), String> {
+    let periods = (duration_s / dt_s).round();
+    if periods.is_finite() && periods <= MAX_STEPS as f64 {
+        return Ok(());
+    }
+    Err(format!(
+        "--duration {duration_s} s at the plant's dt_s = {dt_s} s is {periods:.0} periods, more than the {MAX_STEPS} a run may have: shorten --duration or lengthen dt_s"
+    ))
 }
 
 /// Read and parse a TOML file; the error is one line that names the file, the place and the

@@ -395,3 +395,234 @@ fn bench_serial_against_the_emulator_reports_its_fields_given_cpu_to_spare() {
     );
     assert_clear_error(&out, "/nonexistent/tty");
 }
+
+// Bad input (issue 12, item 7): each case exits 2 with one line on stderr that names the
+// field; none panics, hangs, aborts or runs to a NaN.
+
+/// A bad invocation of issue 12's kind: [`assert_clear_error`] and exit status 2.
+fn assert_bad_input(out: &Output, needle: &str) {
+    assert_clear_error(out, needle);
+    assert_eq!(
+        out.status.code(),
+        Some(2),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+}
+
+/// `carpal plant --preset nominal` as a table, to edit as a user would.
+fn nominal_plant_table() -> toml::Table {
+    let out = carpal(&["plant", "--preset", "nominal"]);
+    assert_success(&out);
+    String::from_utf8(out.stdout).unwrap().parse().unwrap()
+}
+
+/// The nominal plant file with `edit` applied, saved as `name`.
+fn edited_plant_file(name: &str, edit: impl FnOnce(&mut toml::Table)) -> std::path::PathBuf {
+    let mut t = nominal_plant_table();
+    edit(&mut t);
+    temp_file(name, &toml::to_string(&t).unwrap())
+}
+
+/// The table `key` of the plant file (`joints` is an array: joint `j`).
+fn table<'a>(t: &'a mut toml::Table, key: &str, j: usize) -> &'a mut toml::Table {
+    match t.get_mut(key).unwrap() {
+        toml::Value::Table(inner) => inner,
+        toml::Value::Array(a) => a[j].as_table_mut().unwrap(),
+        v => panic!("{key} is {v:?}"),
+    }
+}
+
+/// Set `section.key` (or the top-level `key` when `section` is empty) to `v`.
+fn set(t: &mut toml::Table, section: &str, key: &str, v: toml::Value) {
+    let target = if section.is_empty() {
+        t
+    } else {
+        table(t, section, 0)
+    };
+    assert!(target.contains_key(key), "{section}.{key}");
+    target.insert(key.to_owned(), v);
+}
+
+/// `carpal simulate --group 1 --controller pid --plant-file FILE`, then `extra`.
+fn simulate_plant_file(file: &std::path::Path, extra: &[&str]) -> Output {
+    let mut args = vec!["--plant-file", file.to_str().unwrap()];
+    args.extend_from_slice(extra);
+    simulate("1", "pid", &args)
+}
+
+#[test]
+fn a_nan_valve_limit_is_refused_by_name() {
+    // Was: a panic in f64::clamp (plant.rs), exit 101.
+    for key in ["p_min_bar", "p_max_bar"] {
+        let p = edited_plant_file(&format!("valve-{key}.toml"), |t| {
+            set(t, "valve", key, toml::Value::Float(f64::NAN))
+        });
+        let text = std::fs::read_to_string(&p).unwrap();
+        assert!(text.contains(&format!("{key} = nan")), "{text}");
+        let out = simulate_plant_file(&p, &[]);
+        assert_bad_input(&out, &format!("valve.{key} must be finite, got NaN"));
+        assert_bad_input(&out, "plant file");
+    }
+}
+
+#[test]
+fn a_negative_or_nan_play_half_width_is_refused_by_name() {
+    // Was: a panic in the play operator's clamp.
+    let widths = |w: [f64; 3]| toml::Value::Array(w.map(toml::Value::Float).to_vec());
+    let p = edited_plant_file("play-negative.toml", |t| {
+        set(
+            t,
+            "hysteresis",
+            "play_half_width_bar",
+            widths([-1.0, 0.3, 0.45]),
+        )
+    });
+    let out = simulate_plant_file(&p, &[]);
+    assert_bad_input(
+        &out,
+        "hysteresis.play_half_width_bar[0] must be >= 0, got -1",
+    );
+    let p = edited_plant_file("play-nan.toml", |t| {
+        set(
+            t,
+            "hysteresis",
+            "play_half_width_bar",
+            widths([0.15, f64::NAN, 0.45]),
+        )
+    });
+    let out = simulate_plant_file(&p, &[]);
+    assert_bad_input(
+        &out,
+        "hysteresis.play_half_width_bar[1] must be finite, got NaN",
+    );
+}
+
+#[test]
+fn a_huge_substep_count_is_refused_not_run() {
+    // Was: a hang (4 294 967 295 sub-steps per period).
+    let p = edited_plant_file("substeps.toml", |t| {
+        set(t, "", "substeps", toml::Value::Integer(4_294_967_295))
+    });
+    let out = simulate_plant_file(&p, &[]);
+    assert_bad_input(&out, "substeps must be in 1..=100, got 4294967295");
+}
+
+#[test]
+fn a_tiny_dt_is_refused_not_allocated() {
+    // Was: "memory allocation of 11520000000000 bytes failed" (abort) for 1e-9, and
+    // "capacity overflow" (panic) for 1e-15 with --duration 3600.
+    for (dt, duration) in [(1e-9, "60"), (1e-15, "3600")] {
+        let p = edited_plant_file("dt.toml", |t| set(t, "", "dt_s", toml::Value::Float(dt)));
+        let out = simulate_plant_file(&p, &["--duration", duration]);
+        assert_bad_input(&out, &format!("dt_s must be in [0.0001, 0.1] s, got {dt}"));
+    }
+}
+
+#[test]
+fn a_run_of_more_than_3_6_million_periods_is_refused() {
+    // dt_s = 0.1 ms is a valid plant, but an hour of it is 36 million periods (6.9 GB of
+    // trace): the step count is capped, not only the seconds.
+    let p = edited_plant_file("dt-short.toml", |t| {
+        set(t, "", "dt_s", toml::Value::Float(1e-4));
+    });
+    let out = simulate_plant_file(&p, &["--duration", "3600"]);
+    assert_bad_input(
+        &out,
+        "--duration 3600 s at the plant's dt_s = 0.0001 s is 36000000 periods, more than the 3600000",
+    );
+    // The same plant for 360 s is 3.6 million periods: accepted (the run itself is not
+    // started here; a short one is).
+    let out = simulate_plant_file(&p, &["--duration", "0.5", "--json"]);
+    assert_success(&out);
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(v["steps"], 5000);
+}
+
+#[test]
+fn nan_inf_or_negative_plant_values_are_refused_by_name() {
+    // Was: about 60 fields accepted these and the run exited 0 with "e_m inf".
+    use toml::Value::Float;
+    let cases: &[(&str, &str, f64)] = &[
+        ("", "coupling_fe_aa", f64::NAN),
+        ("", "coupling_fe_aa", -0.07),
+        ("", "coupling_fe_aa", 1.0),
+        ("joints", "patient_k_nm_per_rad", f64::INFINITY),
+        ("joints", "patient_c_nms_per_rad", -0.02),
+        ("joints", "spasticity_c_nms_per_rad", f64::NAN),
+        ("joints", "spasticity_threshold_deg_s", -30.0),
+        ("joints", "mgl_nm", -0.3),
+        ("joints", "mgl_nm", f64::NAN),
+        ("joints", "inertia_kg_m2", f64::INFINITY),
+        ("joints", "p0_bar", 7.0),
+        ("hysteresis", "linear_weight", f64::NAN),
+        ("hysteresis", "linear_weight", -0.4),
+        ("creep", "amplitude", f64::NAN),
+        ("creep", "amplitude", -0.03),
+        ("creep", "tau_s", f64::NEG_INFINITY),
+        ("imu", "period_s", f64::NAN),
+        ("imu", "latency_s", f64::INFINITY),
+        ("imu", "angle_noise_deg", -0.03),
+        ("imu", "rate_quantum_deg_s", f64::NAN),
+        ("muscle", "f0_n", f64::NAN),
+        ("muscle", "f0_n", -1.0),
+        ("muscle", "k0_n_per_mm", f64::INFINITY),
+        ("muscle", "k0_n_per_mm", -1.0),
+        ("muscle", "x0_mm", f64::NAN),
+        ("muscle", "x0_mm", -8.0),
+        ("muscle", "b_relax_factor", -0.55),
+        ("valve", "tau_s", f64::NAN),
+        ("valve", "delay_s", -0.01),
+    ];
+    for &(section, key, v) in cases {
+        let p = edited_plant_file("field.toml", |t| set(t, section, key, Float(v)));
+        let out = simulate_plant_file(&p, &[]);
+        let name = match section {
+            "" => key.to_owned(),
+            "joints" => format!("joints[0].{key}"),
+            s => format!("{s}.{key}"),
+        };
+        assert_bad_input(&out, &format!("plant: {name} must be "));
+        if !v.is_finite() {
+            assert_bad_input(&out, &format!("{name} must be finite, got {v}"));
+        }
+    }
+    // Play weights that do not sum to 1 (each in [0, 1]).
+    let p = edited_plant_file("weights.toml", |t| {
+        set(t, "hysteresis", "linear_weight", Float(0.9))
+    });
+    let out = simulate_plant_file(&p, &[]);
+    assert_bad_input(
+        &out,
+        "hysteresis.linear_weight + hysteresis.play_weights must sum to 1",
+    );
+}
+
+#[test]
+fn a_gains_file_off_eq_35_is_refused_with_the_residual() {
+    // Was: α = 1.0000000001 in the default file was accepted and put a 4.58 °/s jump in s at
+    // |e1| = l (â, which eq 35 fixes, kept its old value).
+    let start = toml::to_string(&carpal_control::controllers::Gains::default_for(
+        carpal_control::controllers::ControllerKind::DlfnnNtsmc,
+    ))
+    .unwrap();
+    let bad = start.replace("alpha = ", "alpha = 1.0000000001 #");
+    assert_ne!(bad, start);
+    let p = temp_file("alpha-eq35.toml", &bad);
+    let out = simulate_with_gains("1", "dlfnn-ntsmc", p.to_str().unwrap());
+    assert_bad_input(&out, "breaks eq 35");
+    assert_bad_input(&out, "residual +4.58");
+    assert_bad_input(&out, "surface.a_hat");
+    let out = carpal(&["gains", "--gains", p.to_str().unwrap()]);
+    assert_bad_input(&out, "residual +4.58");
+    // The presets as files load and pass: the paper's (residual −2.058e-7) and the default.
+    for preset in ["paper", "default"] {
+        let out = carpal(&["gains", "--toml", "--preset", preset]);
+        assert_success(&out);
+        let p = temp_file(
+            &format!("{preset}-dlfnn.toml"),
+            &String::from_utf8_lossy(&out.stdout),
+        );
+        assert_success(&carpal(&["gains", "--gains", p.to_str().unwrap()]));
+    }
+}
