@@ -443,9 +443,18 @@ fn check(name: &str, v: f64, ok: bool, req: &str) -> Result<(), String> {
     if !v.is_finite() {
         Err(format!("plant: {name} must be finite, got {v}"))
     } else if !ok {
-        Err(format!("plant: {name} must be {req}, got {v}"))
+        Err(format!("plant: {name} must be {req}, got {}", show(v)))
     } else {
         Ok(())
+    }
+}
+
+/// A value as a message shows it: "1e-9" rather than Display's "0.000000001".
+fn show(v: f64) -> String {
+    if v != 0.0 && (v.abs() < 1e-3 || v.abs() >= 1e7) {
+        format!("{v:e}")
+    } else {
+        format!("{v}")
     }
 }
 
@@ -468,7 +477,9 @@ fn periods_below(name: &str, v: f64, dt: f64, max: usize) -> Result<(), String> 
         Ok(())
     } else {
         Err(format!(
-            "plant: {name} must be < {max} periods of dt_s ({dt} s), got {v} s ({n} periods)"
+            "plant: {name} must be < {max} periods of dt_s ({} s), got {} s ({n} periods)",
+            show(dt),
+            show(v)
         ))
     }
 }
@@ -1088,6 +1099,24 @@ mod tests {
                 }
             }
         }
+    }
+
+    #[test]
+    fn tiny_and_huge_values_are_shown_with_an_exponent() {
+        let p = PlantParams {
+            dt_s: 1e-15,
+            ..PlantParams::nominal()
+        };
+        assert_eq!(
+            p.validate().unwrap_err(),
+            "plant: dt_s must be in [0.0001, 0.1] s, got 1e-15"
+        );
+        let mut p = PlantParams::nominal();
+        p.imu.latency_s = 1e9;
+        assert_eq!(
+            p.validate().unwrap_err(),
+            "plant: imu.latency_s must be < 64 periods of dt_s (0.001 s), got 1e9 s (1000000000000 periods)"
+        );
     }
 
     #[test]

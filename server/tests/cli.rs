@@ -512,10 +512,13 @@ fn a_huge_substep_count_is_refused_not_run() {
 fn a_tiny_dt_is_refused_not_allocated() {
     // Was: "memory allocation of 11520000000000 bytes failed" (abort) for 1e-9, and
     // "capacity overflow" (panic) for 1e-15 with --duration 3600.
-    for (dt, duration) in [(1e-9, "60"), (1e-15, "3600")] {
+    for (dt, duration, shown) in [(1e-9, "60", "1e-9"), (1e-15, "3600", "1e-15")] {
         let p = edited_plant_file("dt.toml", |t| set(t, "", "dt_s", toml::Value::Float(dt)));
         let out = simulate_plant_file(&p, &["--duration", duration]);
-        assert_bad_input(&out, &format!("dt_s must be in [0.0001, 0.1] s, got {dt}"));
+        assert_bad_input(
+            &out,
+            &format!("dt_s must be in [0.0001, 0.1] s, got {shown}"),
+        );
     }
 }
 
