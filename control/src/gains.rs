@@ -1,6 +1,18 @@
 //! The paper's parameter checks for the switching sliding surface and reaching law, per joint:
-//! continuity (eq 35) and differentiability (eq 38) of s at |e1| = l, and the fixed-time bounds
-//! T1 (eq 39, reaching s = 0) and T2 (eq 40, e1 → 0 on the surface).
+//! continuity (eq 35) and differentiability (eq 38) of s at |e1| = l, and the paper's
+//! fixed-time "bounds" T1 (eq 39, reaching s = 0) and T2 (eq 40, e1 → 0 on the surface).
+//!
+//! T1 and T2 are computed as printed, for comparison with the paper, and are **not** valid
+//! fixed-time bounds for this controller (docs/paper-errata.md):
+//! - T1: eqs 45 and 49 drop −k3·s·tanh(s) + s·D̃ using k3 ≥ Δ0 ≥ |D̃|, but that needs
+//!   k3·tanh|s| ≥ |D̃|, which fails near s = 0 (tanh|s| → 0). What holds, for k3 > Δ0, is
+//!   practical convergence: s enters |s| ≤ artanh(Δ0/k3) within T1 and stays there.
+//! - T2: eq 54 writes e1ᵀtanh(e1) = |e1| (tanh taken as sgn), and eqs 55–57 integrate that
+//!   into T_B = (1/â)·ln(â·l/b̂ + 1). With tanh, −2(â + b̂)V3 ≤ V̇3 ≤ −2â·V3 inside |e1| ≤ l:
+//!   exponential decay that reaches 0 only as t → ∞, so T_B and T2 = T_A + T_B bound nothing.
+//!
+//! Eq 35 is also a requirement: [`require_continuity`], which `DlfnnNtsmcParams::validate`
+//! applies, refuses a surface whose â is off eq 35 by more than [`GAIN_CHECK_TOL`].
 //!
 //! With l = `l_deg`, the outer branch's error part is a·l^(α−1) + b·l^β at e1 = l and the
 //! inner branch's is â·l + b̂·tanh(l); their slopes are a(α−1)l^(α−2) + bβ·l^(β−1) and
@@ -28,12 +40,15 @@ pub struct JointGainReport {
     /// Eq 38, left minus right: (a(α−1)l^(α−2) + bβ·l^(β−1)) − (â + b̂(1 − tanh² l)), in 1/s.
     /// `INFINITY` if not finite.
     pub differentiability_residual: f64,
-    /// Eq 39: T1 = 2^((2−α)/2)/(k1(2−α)) + 2^((1−β)/2)/(k2(β−1)) (s), the bound on the time to
-    /// reach s = 0. `INFINITY` when α, β, k1 or k2 violate the preconditions.
+    /// Eq 39 as printed: T1 = 2^((2−α)/2)/(k1(2−α)) + 2^((1−β)/2)/(k2(β−1)) (s), the paper's
+    /// bound on the time to reach s = 0. Not a valid bound (eqs 45/49 erratum, module docs):
+    /// with k3 > Δ0 it bounds the time to reach |s| ≤ artanh(Δ0/k3), not s = 0. `INFINITY`
+    /// when α, β, k1 or k2 violate the preconditions.
     pub t1_s: f64,
-    /// Eq 40: T2 = 2^((2−α)/2)/(a(2−α)) + 2^((1−β)/2)/(b(β−1)) + (1/â)·ln(â·l/b̂ + 1) (s), the
-    /// bound on the time from s = 0 to e1 = 0. `INFINITY` when α, β, a, b, â, b̂ or l violate
-    /// the preconditions.
+    /// Eq 40 as printed: T2 = 2^((2−α)/2)/(a(2−α)) + 2^((1−β)/2)/(b(β−1)) + (1/â)·ln(â·l/b̂ + 1)
+    /// (s), the paper's bound on the time from s = 0 to e1 = 0. Not a valid bound (eqs 54/57
+    /// erratum, module docs): inside |e1| ≤ l the decay is exponential and e1 reaches 0 only
+    /// as t → ∞. `INFINITY` when α, β, a, b, â, b̂ or l violate the preconditions.
     pub t2_s: f64,
     /// 1 < α < 2.
     pub alpha_ok: bool,

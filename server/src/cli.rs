@@ -464,6 +464,8 @@ fn tune_cmd(
 #[allow(non_snake_case)]
 struct GainsReport {
     preset: String,
+    /// What T1 and T2 are (and are not): the paper's errata, one line.
+    note: &'static str,
     alpha: f64,
     beta: f64,
     l_deg: f64,
@@ -503,6 +505,7 @@ fn gains_cmd(preset: PresetArg, file: Option<PathBuf>, json: bool) -> Result<(),
     let [fe, aa, ps] = per;
     let rep = GainsReport {
         preset: name,
+        note: T_NOTE,
         alpha: p.surface.alpha,
         beta: p.surface.beta,
         l_deg: p.surface.l_deg,
@@ -522,7 +525,7 @@ fn gains_cmd(preset: PresetArg, file: Option<PathBuf>, json: bool) -> Result<(),
     );
     for (j, r) in Joint::ALL.iter().zip(per) {
         println!(
-            "  {}: eq 35 residual {:+.3e} ({}), eq 38 residual {:+.3e} ({}), T1 = {:.4} s, T2 = {:.4} s; 1<α<2: {}, β>1: {}, l>0: {}, gains > 0: {}",
+            "  {}: eq 35 residual {:+.3e} ({}), eq 38 residual {:+.3e} ({}), T1 = {:.4} s, T2 = {:.4} s (as printed, not bounds*); 1<α<2: {}, β>1: {}, l>0: {}, gains > 0: {}",
             j.name(),
             r.continuity_residual,
             if r.continuous {
@@ -544,8 +547,12 @@ fn gains_cmd(preset: PresetArg, file: Option<PathBuf>, json: bool) -> Result<(),
             yes(r.gains_positive)
         );
     }
+    println!("  * {T_NOTE}");
     Ok(())
 }
+
+/// Beside T1 and T2 in `carpal gains` (text and JSON `note`).
+const T_NOTE: &str = "T1 (eq 39) and T2 (eq 40) are computed as printed but are not fixed-time bounds (docs/paper-errata.md): eqs 45/49 need k3·tanh|s| >= |D~|, which fails near s = 0, so s only reaches a neighbourhood |s| <= artanh(D0/k3) (practical convergence); eqs 54/57 take e1·tanh(e1) = |e1| (tanh as sgn), so inside |e1| <= l the decay is exponential and T_B, hence T2, bounds nothing";
 
 fn gain_preset(p: PresetArg) -> GainPreset {
     match p {

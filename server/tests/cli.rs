@@ -174,6 +174,23 @@ fn gains_report_for_the_paper_preset() {
     // FE takes the paper's first k1 (2.8e-2), AA the second (1e-2): T1 differs.
     assert!(v["joints"]["FE"]["t1_s"].as_f64() < v["joints"]["AA"]["t1_s"].as_f64());
     assert_eq!(v["joints"]["AA"]["t1_s"], v["joints"]["PS"]["t1_s"]);
+    // T1 and T2 are the paper's formulas, not bounds (docs/paper-errata.md, eqs 45/49, 54/57).
+    let note = v["note"].as_str().unwrap();
+    assert!(
+        note.contains("not fixed-time bounds") && note.contains("eqs 54/57"),
+        "{note}"
+    );
+    let text = carpal(&["gains", "--preset", "paper"]);
+    assert_success(&text);
+    let text = String::from_utf8(text.stdout).unwrap();
+    assert!(
+        text.contains("(as printed, not bounds*)") && text.contains(note),
+        "{text}"
+    );
+    assert!(
+        text.contains("eq 35 residual -2.058e-7 (continuous)"),
+        "{text}"
+    );
 }
 
 #[test]
