@@ -92,8 +92,24 @@ fn a_researcher_compares_controllers_and_gets_what_the_cli_reports() {
         r2["runs"][1]["joints"], runs[0]["joints"],
         "the defaults, passed explicitly"
     );
-    // A change of parameters changes the run.
-    params["surface"]["alpha"] = json!(1.8);
+    // α alone moved leaves â off eq 35 (a jump in s at |e1| = l): refused with the residual.
+    let mut stale = params.clone();
+    stale["surface"]["alpha"] = json!(1.8);
+    let d = app
+        .post(
+            "/compare",
+            Some(&res),
+            &json!({"group": 2, "duration_s": 4, "controllers": ["dlfnn-ntsmc"],
+                    "params": {"dlfnn-ntsmc": stale}}),
+        )
+        .problem(422);
+    assert!(d.contains("breaks eq 35") && d.contains("residual"), "{d}");
+    // A change of parameters changes the run: α moved, â re-derived from eq 35.
+    let mut surface: carpal_control::ntsmc::SurfaceParams =
+        serde_json::from_value(params["surface"].clone()).unwrap();
+    surface.alpha = 1.8;
+    surface.a_hat = surface.continuous_a_hat();
+    params["surface"] = serde_json::to_value(surface).unwrap();
     let r3 = app
         .post(
             "/compare",
