@@ -166,9 +166,14 @@ impl ExperimentArgs {
 }
 
 /// Refuse a run of more than [`MAX_STEPS`] periods (SimConfig::steps rounds duration/dt the
-/// same way), before anything is allocated for it.
+/// same way), before anything is allocated for it, or of none (which would report zeros).
 fn check_steps(duration_s: f64, dt_s: f64) -> Result<(), String> {
     let periods = (duration_s / dt_s).round();
+    if periods < 1.0 {
+        return Err(format!(
+            "--duration {duration_s} s at the plant's dt_s = {dt_s} s is {periods:.0} periods: a run needs at least 1"
+        ));
+    }
     if periods.is_finite() && periods <= MAX_STEPS as f64 {
         return Ok(());
     }

@@ -557,6 +557,12 @@ fn a_run_of_more_than_3_6_million_periods_is_refused() {
     assert_success(&out);
     let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
     assert_eq!(v["steps"], 5000);
+    // Nor a run of no period at all (it reported zeros and exited 0).
+    let out = simulate("1", "pid", &["--duration", "0.0004"]);
+    assert_bad_input(
+        &out,
+        "--duration 0.0004 s at the plant's dt_s = 0.001 s is 0 periods: a run needs at least 1",
+    );
 }
 
 #[test]
