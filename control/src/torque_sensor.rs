@@ -164,7 +164,7 @@ mod tests {
     #[test]
     fn correlation_and_lag_of_known_signals() {
         let dt = 1e-3;
-        let n = 20_000;
+        let n = 40_000;
         let truth: Vec<f64> = (0..n).map(|k| (k as f64 * dt * 2.0).sin()).collect();
         // The estimate: the truth 50 ms late, at 0.8 of its size.
         let est: Vec<f64> = (0..n)
