@@ -244,6 +244,14 @@ pub const DELAY_FACTOR: f64 = 1.5;
 /// Time of the load step (s).
 pub const LOAD_STEP_AT_S: f64 = 30.0;
 
+/// The cost of one run of `g` on `sim` (+∞ for parameters the loop refuses).
+pub fn run_cost(g: &Gains, sim: &SimConfig) -> f64 {
+    if g.validate_for(&sim.loop_setup()).is_err() {
+        return f64::INFINITY;
+    }
+    cost(&run_summary(sim, &mut g.build(sim.loop_setup())).metrics)
+}
+
 /// Evaluate one parameter set: the cost of the experiment plus that of the robustness run.
 pub fn evaluate(g: &Gains, sim: &SimConfig) -> f64 {
     if g.validate_for(&sim.loop_setup()).is_err() {
@@ -260,10 +268,7 @@ pub fn evaluate(g: &Gains, sim: &SimConfig) -> f64 {
         },
         ..sim.clone()
     };
-    [sim, &stepped]
-        .iter()
-        .map(|s| cost(&run_summary(s, &mut g.build(s.loop_setup())).metrics))
-        .sum()
+    run_cost(g, sim) + run_cost(g, &stepped)
 }
 
 /// The population statistic a robust tuning minimises.
@@ -276,12 +281,15 @@ pub enum Statistic {
 }
 
 /// The objective of one parameter set: [`evaluate`] on the experiment, or, with a
-/// population, the statistic of [`evaluate`] over its members.
+/// population, the statistic of [`run_cost`] over its members. The population is the
+/// robustness check then: [`evaluate`]'s extra run (×[`DELAY_FACTOR`] dead time and a load
+/// step) on top of a member already ±30 % from the preset detuned every controller on the
+/// clinical plant (docs/robustness.md, "Robust tuning").
 pub fn objective(g: &Gains, cfg: &TuneConfig) -> f64 {
     if cfg.population.is_empty() {
         return evaluate(g, &cfg.sim);
     }
-    let mut costs: Vec<f64> = cfg.population.iter().map(|m| evaluate(g, m)).collect();
+    let mut costs: Vec<f64> = cfg.population.iter().map(|m| run_cost(g, m)).collect();
     costs.sort_by(f64::total_cmp);
     let q = match cfg.statistic {
         Statistic::Median => 0.5,
@@ -556,7 +564,7 @@ mod tests {
                 s
             })
             .collect();
-        let mut costs: Vec<f64> = members.iter().map(|m| evaluate(&g, m)).collect();
+        let mut costs: Vec<f64> = members.iter().map(|m| run_cost(&g, m)).collect();
         costs.sort_by(f64::total_cmp);
         assert!(costs[0] < costs[2]);
         let cfg = |statistic| TuneConfig {
