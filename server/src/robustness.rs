@@ -4,9 +4,9 @@
 
 use crate::experiment::{ControllerArg, ExperimentArgs, gains_for, load_gains};
 use crate::report::colour;
+use carpal_control::Joint;
 use carpal_control::controllers::ControllerKind;
 use carpal_control::population::{MemberResult, Partial, Study, StudySpec, merge, statistics};
-use carpal_control::{JOINTS, Joint};
 use clap::{Args, Subcommand};
 use plotters::prelude::*;
 use std::io::IsTerminal;
@@ -227,7 +227,7 @@ pub fn table(study: &Study) -> String {
     for joint in [Joint::FE, Joint::AA] {
         let j = joint.index();
         out.push_str(&format!(
-            "{:<3}{:<13}{:>27}{:>8}{:>9}{:>8}{:>7}{:>6}{:>9}{:>8}{:>7}{:>12}\n",
+            "{:<3}{:<13}{:>27}{:>8}{:>9}{:>8}{:>8}{:>8}{:>9}{:>8}{:>7}{:>12}\n",
             joint.name(),
             "",
             "RMSE [deg]",
@@ -246,7 +246,7 @@ pub fn table(study: &Study) -> String {
             let title =
                 ControllerKind::parse(&c.controller).map_or(c.controller.as_str(), |k| k.title());
             out.push_str(&format!(
-                "   {:<13}{:>8.3} [{:.3}, {:.3}]{:>8.3}{:>9.3}{:>8.3}{:>7.1}{:>6.1}{:>9.2}{:>8.2}{:>7}{:>12}\n",
+                "   {:<13}{:>8.3} [{:.3}, {:.3}]{:>8.3}{:>9.3}{:>8.3}{:>8.1}{:>8.1}{:>9.2}{:>8.2}{:>7}{:>12}\n",
                 title,
                 m.rmse_deg.median,
                 m.rmse_deg.median_lo,
@@ -349,7 +349,6 @@ fn draw(
     for (row, (what, pick)) in rows.iter().enumerate() {
         for (col, joint) in [Joint::FE, Joint::AA].into_iter().enumerate() {
             let j = joint.index();
-            debug_assert!(j < JOINTS);
             let columns: Vec<Vec<f64>> = (0..kinds.len())
                 .map(|c| {
                     let mut v: Vec<f64> = members

@@ -29,7 +29,7 @@ pub const COLUMNS_RANGE: (usize, usize) = (50, 2000);
 pub struct CompareRequest {
     /// The paper's trajectory group, 1-3 (Groups 2 and 3 carry the d_L pulse).
     pub group: u8,
-    /// Simulated plant preset: `nominal` (default) or `ideal`.
+    /// Simulated plant preset: `nominal` (default), `ideal` or `clinical` (docs/plant.md).
     pub plant: Option<String>,
     /// Length of each run (s), 1-120, default 60.
     pub duration_s: Option<f64>,
@@ -112,8 +112,10 @@ fn plan_of(req: CompareRequest) -> Result<Plan, String> {
     let trajectory = Trajectory::group(req.group)
         .ok_or_else(|| format!("group must be 1, 2 or 3, got {}", req.group))?;
     let plant_name = req.plant.as_deref().unwrap_or("nominal");
-    let preset = Preset::parse(plant_name)
-        .ok_or_else(|| format!("unknown plant {plant_name:?}; known: ideal, nominal"))?;
+    let preset = Preset::parse(plant_name).ok_or_else(|| {
+        let known: Vec<&str> = Preset::ALL.iter().map(|p| p.name()).collect();
+        format!("unknown plant {plant_name:?}; known: {}", known.join(", "))
+    })?;
     let duration_s = req.duration_s.unwrap_or(60.0);
     if !(duration_s.is_finite() && (1.0..=MAX_DURATION_S).contains(&duration_s)) {
         return Err(format!(

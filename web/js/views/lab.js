@@ -20,7 +20,7 @@ export async function render(main, { app }) {
   const controllers = await get('/controllers');
   const problem = problemBox();
   const group = h('select#lab-group', [1, 2, 3].map((g) => h('option', { value: g }, `Group ${g}`)));
-  const plant = h('select#lab-plant', h('option', { value: 'nominal' }, 'nominal'), h('option', { value: 'ideal' }, 'ideal'));
+  const plant = h('select#lab-plant', h('option', { value: 'nominal' }, 'nominal'), h('option', { value: 'ideal' }, 'ideal'), h('option', { value: 'clinical' }, 'clinical'));
   const duration = h('input#lab-duration', { type: 'number', min: 1, max: 120, step: 'any', value: 60 });
   const seed = h('input#lab-seed', { type: 'number', min: 0, step: 1, value: 2026 });
   const target = h('select#lab-target', h('option', { value: 'error' }, 'tracking errors (paper)'), h('option', { value: 'state' }, 'joint state'));
