@@ -112,6 +112,9 @@ pub enum Command {
         /// A simulated patient in the tuning runs.
         #[arg(long, value_enum)]
         patient: Option<PatientArg>,
+        /// A patient parameter file (TOML, as `carpal patient` prints it) instead of a preset.
+        #[arg(long, value_name = "FILE", conflicts_with = "patient")]
+        patient_file: Option<PathBuf>,
         /// Robust tuning: minimise a statistic of the cost over this many plants (and
         /// patients) sampled around the presets, the same members for every controller.
         #[arg(long, value_parser = clap::value_parser!(u64).range(1..=10_000))]
@@ -258,6 +261,7 @@ pub fn run(cli: Cli) -> Result<(), String> {
             budget,
             plant,
             patient,
+            patient_file,
             population,
             statistic,
             spread,
@@ -269,7 +273,17 @@ pub fn run(cli: Cli) -> Result<(), String> {
             budget as usize,
             TuneTarget {
                 plant,
-                patient,
+                patient: match (patient_file, patient) {
+                    (Some(path), _) => Some((
+                        format!("--patient-file {}", path.display()),
+                        crate::experiment::load_patient(&path)?,
+                    )),
+                    (None, Some(p)) => {
+                        let p = PatientPreset::from(p);
+                        Some((format!("--patient {}", p.name()), p.params()))
+                    }
+                    (None, None) => None,
+                },
                 population: population.map(|n| (n as usize, statistic, spread)),
             },
             seed,
@@ -522,7 +536,8 @@ fn compare(
 /// What `carpal tune` tunes on.
 struct TuneTarget {
     plant: PlantArg,
-    patient: Option<PatientArg>,
+    /// The patient's flag (`--patient NAME` or `--patient-file FILE`) and parameters.
+    patient: Option<(String, PatientParams)>,
     /// Members, statistic and spread of a robust tuning.
     population: Option<(usize, StatisticArg, f64)>,
 }
@@ -547,7 +562,7 @@ fn tune_cmd(
         ));
     }
     let plant = target.plant;
-    let patient = target.patient.map(|p| PatientPreset::from(p).params());
+    let patient = target.patient.as_ref().map(|(_, p)| *p);
     let mut sim = carpal_control::sim::SimConfig::new(
         Preset::from(plant).params(),
         Trajectory::Group1,
@@ -614,10 +629,10 @@ fn tune_cmd(
     eprintln!(
         "tuning {} on group 1 ({on}{}, seed {}), budget {budget} evaluations",
         kind.title(),
-        target.patient.map_or(String::new(), |p| format!(
-            ", patient {}",
-            PatientPreset::from(p).name()
-        )),
+        target
+            .patient
+            .as_ref()
+            .map_or(String::new(), |(flag, _)| format!(", {flag}")),
         TUNING_SEED
     );
     let mut last_report = 0;
@@ -629,8 +644,8 @@ fn tune_cmd(
     });
     let text = toml::to_string(&r.gains).map_err(|e| format!("cannot encode the gains: {e}"))?;
     let mut flags = format!("--plant {}", Preset::from(plant).name());
-    if let Some(p) = target.patient {
-        flags += &format!(" --patient {}", PatientPreset::from(p).name());
+    if let Some((flag, _)) = &target.patient {
+        flags += &format!(" {flag}");
     }
     if let Some((n, s, spread)) = target.population {
         flags += &format!(

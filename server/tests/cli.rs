@@ -854,3 +854,39 @@ fn a_gains_file_off_eq_35_is_refused_with_the_residual() {
         assert_success(&carpal(&["gains", "--gains", p.to_str().unwrap()]));
     }
 }
+
+#[test]
+fn tune_takes_a_patient_file_and_names_it_in_the_saved_file() {
+    let printed = carpal(&["patient", "--preset", "stroke-mild"]);
+    assert_success(&printed);
+    let patient = temp_file(
+        "tune-patient.toml",
+        &String::from_utf8_lossy(&printed.stdout),
+    );
+    let out_file = temp_file("tune-with-patient.toml", "");
+    let out = carpal(&[
+        "tune",
+        "--controller",
+        "pid",
+        "--budget",
+        "1",
+        "--patient-file",
+        patient.to_str().unwrap(),
+        "--out",
+        out_file.to_str().unwrap(),
+    ]);
+    assert_success(&out);
+    let text = std::fs::read_to_string(&out_file).unwrap();
+    assert!(text.contains("--patient-file "), "{text}");
+    let bad = temp_file("bad-patient.toml", "joints = 3\n");
+    assert_clear_error(
+        &carpal(&[
+            "tune",
+            "--controller",
+            "pid",
+            "--patient-file",
+            bad.to_str().unwrap(),
+        ]),
+        "patient file",
+    );
+}
