@@ -813,7 +813,7 @@ impl Plant {
         d_l_bar: &PerJoint<f64>,
         external_nm: &PerJoint<f64>,
     ) {
-        let p = self.p;
+        let p = &self.p;
         // Valve command through the transport delay.
         let slot = (self.step as usize) % MAX_DELAY_STEPS;
         self.delay_line[slot] = std::array::from_fn(|j| {
