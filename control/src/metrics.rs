@@ -97,8 +97,9 @@ pub struct JointTrace<'a> {
     pub u_bar: &'a [f64],
 }
 
-/// The metrics of one joint. JSON field names are a contract.
-#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+/// The metrics of one joint (all zero, with no pulse figures, by default). JSON field names
+/// are a contract.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub struct JointMetrics {
     /// max |e1| over t < e_m_window_s (deg): the paper's e_m (its "overshoot" figures).
     pub e_m_deg: f64,

@@ -141,11 +141,10 @@ impl StudySpec {
     pub fn member(&self, i: usize) -> Result<SimConfig, String> {
         let mut rng = ChaCha8Rng::seed_from_u64(self.seed);
         rng.set_stream(i as u64 + 1);
-        let plant = draw(&self.plant, self.spread, &mut rng, |p: &PlantParams| {
+        let mut plant = draw(&self.plant, self.spread, &mut rng, |p: &PlantParams| {
             p.validate()
         })
         .map_err(|e| format!("member {i}: the plant's spread does not validate: {e}"))?;
-        let mut plant = plant;
         let mut calibration = self.plant.m_star_calibration_error;
         for c in &mut calibration {
             *c = (1.0 + *c) * factor(self.spread, &mut rng) - 1.0;
@@ -414,7 +413,8 @@ pub fn statistics(spec: &StudySpec, members: &[MemberResult]) -> Result<Study, S
 }
 
 /// Merge shards: their specs must be equal and their members together exactly the study's.
-pub fn merge(parts: &[Partial]) -> Result<Study, String> {
+/// Returns the study and the members' results (for plots).
+pub fn merge(parts: Vec<Partial>) -> Result<(Study, Vec<MemberResult>), String> {
     let first = parts.first().ok_or("nothing to merge")?;
     if let Some((i, _)) = parts.iter().enumerate().find(|(_, p)| p.spec != first.spec) {
         return Err(format!(
@@ -423,8 +423,9 @@ pub fn merge(parts: &[Partial]) -> Result<Study, String> {
             i + 1
         ));
     }
-    let members: Vec<MemberResult> = parts.iter().flat_map(|p| p.members.clone()).collect();
-    statistics(&first.spec, &members)
+    let spec = first.spec.clone();
+    let members: Vec<MemberResult> = parts.into_iter().flat_map(|p| p.members).collect();
+    Ok((statistics(&spec, &members)?, members))
 }
 
 /// The q-quantile of sorted finite-or-infinite values, linear between order statistics.
@@ -543,21 +544,21 @@ mod tests {
                 serde_json::from_str(&serde_json::to_string(&p).unwrap()).unwrap()
             })
             .collect();
-        let merged = merge(&parts).unwrap();
+        let (merged, _) = merge(parts.clone()).unwrap();
         assert_eq!(
             serde_json::to_string(&merged).unwrap(),
             serde_json::to_string(&whole).unwrap()
         );
         // A missing shard or a shard of another study is refused.
-        assert!(merge(&parts[..1]).unwrap_err().contains("missing"));
+        assert!(merge(parts[..1].to_vec()).unwrap_err().contains("missing"));
         let mut other = parts[1].clone();
         other.spec.seed += 1;
         assert!(
-            merge(&[parts[0].clone(), other])
+            merge(vec![parts[0].clone(), other])
                 .unwrap_err()
                 .contains("different study")
         );
-        assert!(merge(&[parts[0].clone(), parts[0].clone(), parts[1].clone()]).is_err());
+        assert!(merge(vec![parts[0].clone(), parts[0].clone(), parts[1].clone()]).is_err());
     }
 
     #[test]
@@ -579,18 +580,10 @@ mod tests {
             ..spec(3, 1.0)
         };
         let m = |rmse: f64| {
-            let mut jm = JointMetrics {
-                e_m_deg: 0.0,
-                t_s_s: 0.0,
+            let jm = JointMetrics {
                 rmse_deg: rmse,
-                band_deg: 0.0,
-                violations: 0,
-                violation_time_s: 0.0,
-                max_abs_u_bar: 0.0,
-                recovery_s: None,
-                pulse_max_dev_deg: None,
+                ..JointMetrics::default()
             };
-            jm.rmse_deg = rmse;
             RunFigures {
                 metrics: [jm; JOINTS],
                 saturation_s: [0.0; JOINTS],

@@ -254,9 +254,6 @@ pub fn run_cost(g: &Gains, sim: &SimConfig) -> f64 {
 
 /// Evaluate one parameter set: the cost of the experiment plus that of the robustness run.
 pub fn evaluate(g: &Gains, sim: &SimConfig) -> f64 {
-    if g.validate_for(&sim.loop_setup()).is_err() {
-        return f64::INFINITY;
-    }
     let mut plant = sim.plant;
     plant.valve.delay_s *= DELAY_FACTOR;
     let stepped = SimConfig {

@@ -101,8 +101,7 @@ pub fn run(args: RobustnessArgs) -> Result<(), String> {
             .iter()
             .map(|f| read_partial(f))
             .collect::<Result<Vec<_>, _>>()?;
-        let study = merge(&parts)?;
-        let members: Vec<MemberResult> = parts.into_iter().flat_map(|p| p.members).collect();
+        let (study, members) = merge(parts)?;
         return output(&study, &members, json, plot.as_deref());
     }
     let exp = args
