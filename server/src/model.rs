@@ -40,24 +40,28 @@ pub const HARDWARE_THETA_MAX_DEG: PerJoint<f64> = [60.0, 40.0, 80.0];
 /// The hardware's speed limit (deg/s), every joint.
 pub const HARDWARE_THETA_V_MAX_DEG_S: f64 = 200.0;
 
-/// Check θ̄ and θ̄v per joint: finite, > 0, and within the hardware's range.
-fn check_range(what: &str, theta: &PerJointF64, theta_v: &PerJointF64) -> Result<(), String> {
+/// Check θ̄ per joint: finite, > 0, and within the hardware's range.
+fn check_theta_max(what: &str, theta: &PerJointF64) -> Result<(), String> {
     for j in Joint::ALL {
-        let i = j.index();
-        let (p, v) = (theta.to_array()[i], theta_v.to_array()[i]);
+        let (i, at) = (j.index(), format!("{what}.theta_max_deg.{}", j.name()));
+        let p = theta.to_array()[i];
         if !(p.is_finite() && p > 0.0) {
-            return Err(format!(
-                "{what}.theta_max_deg.{} must be a finite number > 0, got {p}",
-                j.name()
-            ));
+            return Err(format!("{at} must be a finite number > 0, got {p}"));
         }
         if p > HARDWARE_THETA_MAX_DEG[i] {
             return Err(format!(
-                "{what}.theta_max_deg.{} = {p} deg is beyond the hardware's range of {} deg",
-                j.name(),
+                "{at} = {p} deg is beyond the hardware's range of {} deg",
                 HARDWARE_THETA_MAX_DEG[i]
             ));
         }
+    }
+    Ok(())
+}
+
+/// Check θ̄v per joint: finite, > 0, within the hardware's limit.
+fn check_speeds(what: &str, theta_v: &PerJointF64) -> Result<(), String> {
+    for j in Joint::ALL {
+        let v = theta_v.to_array()[j.index()];
         if !(v.is_finite() && v > 0.0) {
             return Err(format!(
                 "{what}.theta_v_max_deg_s.{} must be a finite number > 0, got {v}",
@@ -75,12 +79,49 @@ fn check_range(what: &str, theta: &PerJointF64, theta_v: &PerJointF64) -> Result
     Ok(())
 }
 
-/// A patient's safe range: |θ| ≤ θ̄ and |θ̇| ≤ θ̄v per joint, enforced by the supervisor.
+/// An interval `[min, max]` per joint (deg), as a JSON object keyed by joint name. Angles are
+/// anatomical (docs/api.md, "Angles"): `min` is flexion, radial deviation or pronation
+/// (negative), `max` extension, ulnar deviation or supination (positive).
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+#[allow(non_snake_case)]
+pub struct PerJointRange {
+    /// Flexion (min) to extension (max).
+    pub FE: [f64; 2],
+    /// Radial (min) to ulnar (max) deviation.
+    pub AA: [f64; 2],
+    /// Pronation (min) to supination (max).
+    pub PS: [f64; 2],
+}
+
+impl PerJointRange {
+    /// In joint order.
+    pub fn to_array(self) -> PerJoint<[f64; 2]> {
+        [self.FE, self.AA, self.PS]
+    }
+
+    /// From joint order.
+    pub fn from_array(a: PerJoint<[f64; 2]>) -> Self {
+        PerJointRange {
+            FE: a[0],
+            AA: a[1],
+            PS: a[2],
+        }
+    }
+
+    /// `[−θ̄, θ̄]` per joint.
+    pub fn symmetric(theta_max_deg: PerJoint<f64>) -> Self {
+        PerJointRange::from_array(theta_max_deg.map(|t| [-t, t]))
+    }
+}
+
+/// A patient's safe range: `min ≤ θ ≤ max` and `|θ̇| ≤ θ̄v` per joint, enforced by the
+/// supervisor in every session and assessment of theirs.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize, ToSchema)]
 #[serde(deny_unknown_fields)]
 pub struct SafeRange {
-    /// θ̄ per joint (deg).
-    pub theta_max_deg: PerJointF64,
+    /// `[min, max]` per joint (deg).
+    pub range_deg: PerJointRange,
     /// θ̄v per joint (deg/s).
     pub theta_v_max_deg_s: PerJointF64,
 }
@@ -89,14 +130,110 @@ impl SafeRange {
     /// The hardware's whole range: what a simulation, which has no patient, is held to.
     pub fn hardware() -> Self {
         SafeRange {
-            theta_max_deg: PerJointF64::from_array(HARDWARE_THETA_MAX_DEG),
+            range_deg: PerJointRange::symmetric(HARDWARE_THETA_MAX_DEG),
             theta_v_max_deg_s: PerJointF64::from_array([HARDWARE_THETA_V_MAX_DEG_S; JOINTS]),
         }
     }
 
-    /// Finite, positive, within the hardware.
+    /// Finite, `min < max`, within the hardware's range; speeds finite, > 0, within the
+    /// hardware's limit.
     pub fn validate(&self) -> Result<(), String> {
-        check_range("limits", &self.theta_max_deg, &self.theta_v_max_deg_s)
+        for j in Joint::ALL {
+            let i = j.index();
+            let [lo, hi] = self.range_deg.to_array()[i];
+            let hw = HARDWARE_THETA_MAX_DEG[i];
+            let at = format!("limits.range_deg.{}", j.name());
+            if !(lo.is_finite() && hi.is_finite()) {
+                return Err(format!("{at} must be two finite numbers, got [{lo}, {hi}]"));
+            }
+            if lo >= hi {
+                return Err(format!("{at} = [{lo}, {hi}] deg: min must be below max"));
+            }
+            if lo < -hw || hi > hw {
+                return Err(format!(
+                    "{at} = [{lo}, {hi}] deg is beyond the hardware's range of [{}, {hw}] deg",
+                    -hw
+                ));
+            }
+        }
+        check_speeds("limits", &self.theta_v_max_deg_s)
+    }
+
+    /// Whether `theta_deg` lies inside the range on every joint.
+    pub fn contains(&self, theta_deg: &PerJoint<f64>) -> bool {
+        self.range_deg
+            .to_array()
+            .iter()
+            .zip(theta_deg)
+            .all(|([lo, hi], t)| (*lo..=*hi).contains(t))
+    }
+}
+
+/// A safe range as a client sends it: `range_deg`, or `theta_max_deg` as shorthand for the
+/// symmetric range `[−θ̄, θ̄]` (the form of the first API), with `theta_v_max_deg_s`.
+#[derive(Clone, Copy, Debug, PartialEq, Deserialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct SafeRangeInput {
+    /// `[min, max]` per joint (deg); exactly one of this and `theta_max_deg`.
+    pub range_deg: Option<PerJointRange>,
+    /// θ̄ per joint (deg): shorthand for `range_deg` = `[−θ̄, θ̄]`.
+    pub theta_max_deg: Option<PerJointF64>,
+    /// θ̄v per joint (deg/s).
+    pub theta_v_max_deg_s: PerJointF64,
+}
+
+impl SafeRangeInput {
+    /// The range it gives, validated.
+    pub fn into_range(self) -> Result<SafeRange, String> {
+        let range_deg = match (self.range_deg, self.theta_max_deg) {
+            (Some(r), None) => r,
+            (None, Some(t)) => {
+                // Refused in the shorthand's own terms, as the first API did.
+                check_theta_max("limits", &t)?;
+                PerJointRange::symmetric(t.to_array())
+            }
+            (Some(_), Some(_)) => {
+                return Err(
+                    "limits: give range_deg or its shorthand theta_max_deg, not both".to_owned(),
+                );
+            }
+            (None, None) => {
+                return Err("limits: range_deg (or theta_max_deg) is required".to_owned());
+            }
+        };
+        let r = SafeRange {
+            range_deg,
+            theta_v_max_deg_s: self.theta_v_max_deg_s,
+        };
+        r.validate()?;
+        Ok(r)
+    }
+}
+
+/// The arm the robot treats: the affected side.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, ToSchema)]
+#[serde(rename_all = "lowercase")]
+pub enum Side {
+    /// The left wrist.
+    Left,
+    /// The right wrist.
+    Right,
+}
+
+impl Side {
+    /// As stored and serialised.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Side::Left => "left",
+            Side::Right => "right",
+        }
+    }
+
+    /// Parse a stored side.
+    pub fn parse(s: &str) -> Option<Side> {
+        [Side::Left, Side::Right]
+            .into_iter()
+            .find(|x| x.as_str() == s)
     }
 }
 
@@ -128,24 +265,25 @@ impl SessionBounds {
         SessionBounds::from(Bounds::PAPER)
     }
 
-    /// Finite, positive, within the hardware; with `state`, within the patient's safe range.
+    /// Finite, positive, within the hardware; with `state`, `[−θ̄, θ̄]` inside the patient's
+    /// safe range and θ̄v within its speed limit (the controller then keeps the joint inside
+    /// both).
     pub fn validate(&self, patient: &SafeRange) -> Result<(), String> {
-        check_range("bounds", &self.theta_max_deg, &self.theta_v_max_deg_s)?;
+        check_theta_max("bounds", &self.theta_max_deg)?;
+        check_speeds("bounds", &self.theta_v_max_deg_s)?;
         if self.target == Target::State {
             for j in Joint::ALL {
                 let i = j.index();
-                let (b, s) = (
-                    self.theta_max_deg.to_array()[i],
-                    patient.theta_max_deg.to_array()[i],
-                );
+                let b = self.theta_max_deg.to_array()[i];
+                let [lo, hi] = patient.range_deg.to_array()[i];
                 let (bv, sv) = (
                     self.theta_v_max_deg_s.to_array()[i],
                     patient.theta_v_max_deg_s.to_array()[i],
                 );
-                if b > s {
+                if -b < lo || b > hi {
                     return Err(format!(
-                        "bounds.theta_max_deg.{} = {b} deg is beyond the patient's safe range \
-                         of {s} deg",
+                        "bounds.theta_max_deg.{} = {b} deg: [-{b}, {b}] deg reaches beyond the \
+                         patient's safe range of [{lo}, {hi}] deg",
                         j.name()
                     ));
                 }

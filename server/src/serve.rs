@@ -163,7 +163,7 @@ pub async fn serve(args: ServeArgs) -> Result<(), String> {
         tokio::spawn(recorder::complete_interrupted(store.clone(), cut));
     }
     bootstrap_admin(&store).await?;
-    let idle = SupervisorLimits::new(HARDWARE_THETA_MAX_DEG, [HARDWARE_THETA_V_MAX_DEG_S; 3]);
+    let idle = SupervisorLimits::symmetric(HARDWARE_THETA_MAX_DEG, [HARDWARE_THETA_V_MAX_DEG_S; 3]);
     let timing = TimingLimits {
         late_max_per_window: args.late_periods_max,
         ..TimingLimits::default()

@@ -92,31 +92,58 @@ test('the dashboard', { timeout: 300000 }, async (t0) => {
     assert.equal(stored, '{}{}');
   });
 
-  await t.test('creates a patient with a safe range', async () => {
+  await t.test('creates a patient with an asymmetric safe range, none by default', async () => {
     await page.click('a[href="#/patients"]');
     await page.click('#new-patient');
+    // No default range (issue 13): every range field starts empty.
+    for (const id of ['#min-FE', '#max-FE', '#omega-PS']) assert.equal(await page.inputValue(id), '');
     await page.fill('#code', 'P-042');
-    await page.fill('#notes', 'right wrist, post-stroke');
-    await page.fill('#theta-FE', '35');
-    await page.fill('#theta-AA', '22');
-    await page.fill('#omega-PS', '45');
+    await page.fill('#notes', 'post-stroke');
+    await page.selectOption('#side', 'right');
+    for (const [j, lo, hi, v] of [['FE', '-35', '30', '60'], ['AA', '-22', '25', '60'], ['PS', '-40', '40', '45']]) {
+      await page.fill(`#min-${j}`, lo);
+      await page.fill(`#max-${j}`, hi);
+      await page.fill(`#omega-${j}`, v);
+    }
     await shot('02-patient-form');
-    // Client-side check mirrors the server's: beyond the hardware is refused before sending.
-    await page.fill('#theta-AA', '41');
+    // Client-side checks mirror the server's: beyond the hardware, or min above max.
+    await page.fill('#max-AA', '41');
     await page.click('#save-patient');
     assert.match(await page.textContent('.patient-form .problem'), /AA.*40/);
-    await page.fill('#theta-AA', '22');
+    await page.fill('#max-AA', '-30');
+    await page.click('#save-patient');
+    assert.match(await page.textContent('.patient-form .problem'), /AA: the radial end .* below the ulnar end/);
+    await page.fill('#max-AA', '25');
     await page.click('#save-patient');
     await page.waitForURL(/#\/history\/\d+/);
     patientId = Number(page.url().match(/history\/(\d+)/)[1]);
     const p = (await admin.call('GET', `/patients/${patientId}`)).json;
     assert.equal(p.code, 'P-042');
-    assert.deepEqual(p.limits.theta_max_deg, { FE: 35, AA: 22, PS: 40 });
+    assert.equal(p.side, 'right');
+    assert.deepEqual(p.limits.range_deg, { FE: [-35, 30], AA: [-22, 25], PS: [-40, 40] });
     assert.deepEqual(p.limits.theta_v_max_deg_s, { FE: 60, AA: 60, PS: 45 });
     await page.click('a[href="#/patients"]');
     await page.fill('#patient-search', '042');
     await page.waitForSelector(`tr[data-patient="${patientId}"]`);
+    assert.match(await page.textContent(`tr[data-patient="${patientId}"] .range`), /FE -35…30° · 60°\/s/);
     await shot('03-patients');
+  });
+
+  await t.test('a patient saved without a range cannot be given a session', async () => {
+    await open('/patients/new');
+    await page.fill('#code', 'P-NORANGE');
+    await page.click('#save-patient');
+    await page.waitForURL(/#\/history\/\d+/);
+    const id = Number(page.url().match(/history\/(\d+)/)[1]);
+    assert.equal((await admin.call('GET', `/patients/${id}`)).json.limits, null);
+    assert.match(await page.textContent('.range'), /none yet/);
+    await open(`/setup?patient=${id}`);
+    await page.waitForSelector('.preview canvas');
+    assert.match(await page.textContent('.preview-note'), /P-NORANGE has no safe range yet/);
+    await page.click('#schedule');
+    await page.waitForSelector('.setup .problem:not([hidden])');
+    assert.match(await page.textContent('.setup .problem'), /no safe range yet/);
+    assert.equal((await admin.call('GET', `/sessions?patient_id=${id}`)).json.total, 0);
   });
 
   await t.test('set-up shows the server\'s refusal verbatim', async () => {

@@ -70,7 +70,7 @@ fn a_trajectory_beyond_its_own_state_bounds_is_422() {
             &state_bounded(patient, 5.0, 60.0),
         )
         .problem(422);
-    for w in ["17.6", "FE", "state bounds", "5 deg"] {
+    for w in ["17.6", "FE", "state bounds", "[-5, 5] deg"] {
         assert!(d.contains(w), "{d:?} does not mention {w:?}");
     }
     let d = app
@@ -141,7 +141,7 @@ fn a_stored_session_beyond_its_own_state_bounds_does_not_start() {
     let d = app2
         .post(&format!("/sessions/{id}/start"), Some(&admin), &Value::Null)
         .problem(409);
-    for w in ["own bounds", "17.6", "FE", "5 deg"] {
+    for w in ["own bounds", "17.6", "FE", "[-5, 5] deg"] {
         assert!(d.contains(w), "{d:?} does not mention {w:?}");
     }
     assert_eq!(

@@ -8,6 +8,7 @@ mod durability;
 mod estop;
 mod lab;
 mod login_flood;
+mod range;
 mod same_origin;
 mod sessions;
 mod storage;

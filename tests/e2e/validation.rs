@@ -506,7 +506,7 @@ fn a_trajectory_beyond_the_patients_range_is_422() {
     let d = app
         .post("/sessions", Some(&admin), &example_session(narrow, 60.0))
         .problem(422);
-    names(&d, &["FE", "17.6", "10 deg"]);
+    names(&d, &["FE", "17.6", "[-10, 10] deg"]);
     let d = app
         .post("/sessions", Some(&admin), &example_session(slow, 60.0))
         .problem(422);
@@ -527,7 +527,7 @@ fn a_trajectory_beyond_the_patients_range_is_422() {
     );
     names(
         &app.post("/sessions", Some(&admin), &hold_aa).problem(422),
-        &["AA", "20 deg"],
+        &["AA", "[-20, 20] deg"],
     );
     // Moves quicker than one control period fall between 1 kHz samples; they are still seen.
     for waypoints in [
@@ -607,7 +607,7 @@ fn state_bounds_beyond_the_patients_range_are_422() {
             "bounds.theta_max_deg.FE",
             "35",
             "patient's safe range",
-            "30 deg",
+            "[-30, 30] deg",
         ],
     );
     let s = state_bounds(

@@ -39,3 +39,12 @@ export const JOINT_NAMES = { FE: 'flexion/extension', AA: 'abduction/adduction',
 // The hardware's range (docs/api.md, Patients): θ̄ per joint and θ̄v.
 export const HW_THETA_MAX = { FE: 60, AA: 40, PS: 80 };
 export const HW_OMEGA_MAX = 200;
+// The ends of each joint's range, in anatomical terms (min, max).
+export const RANGE_ENDS = { FE: ['flexion', 'extension'], AA: ['radial', 'ulnar'], PS: ['pronation', 'supination'] };
+
+// A patient's safe range of joint j as text ("−20…2° · 60°/s"), or null without a range.
+export function rangeText(limits, j) {
+  if (!limits) return null;
+  const [lo, hi] = limits.range_deg[j];
+  return `${lo}…${hi}° · ${limits.theta_v_max_deg_s[j]}°/s`;
+}

@@ -50,4 +50,5 @@ export function plot(el, { title, xLabel = 's', yLabel = '', series, bands, heig
   return u;
 }
 
-export const constant = (x, v) => { const a = new Float64Array(x.length); a.fill(v); return a; };
+// A flat line at v (a gap throughout for a null v).
+export const constant = (x, v) => { if (v == null) return new Array(x.length).fill(null); const a = new Float64Array(x.length); a.fill(v); return a; };

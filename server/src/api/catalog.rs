@@ -3,7 +3,7 @@
 
 use super::auth::CurrentUser;
 use super::error::{ApiError, ApiJson, ApiQuery, ApiResult, Problem};
-use crate::model::ByJoint;
+use crate::model::{ByJoint, PerJointRange};
 use crate::session::plan::{self, CATALOGUE, Preview};
 use axum::Json;
 use axum::extract::Path;
@@ -25,6 +25,8 @@ pub struct TrajectoryInfo {
     pub definition: serde_json::Value,
     /// max |θd| per joint over 60 s (deg).
     pub theta_peak_deg: ByJoint<f64>,
+    /// θd's `[min, max]` per joint over 60 s (deg): what a patient's safe range must hold.
+    pub theta_range_deg: PerJointRange,
     /// max |θ̇d| per joint over 60 s (deg/s).
     pub omega_peak_deg_s: ByJoint<f64>,
 }
@@ -43,7 +45,8 @@ pub async fn trajectories(_me: CurrentUser) -> Json<Vec<TrajectoryInfo>> {
                     name: n.name,
                     description: n.description,
                     definition: serde_json::to_value(&t).unwrap_or_default(),
-                    theta_peak_deg: p.into(),
+                    theta_peak_deg: p.map(|[lo, hi]| lo.abs().max(hi.abs())).into(),
+                    theta_range_deg: PerJointRange::from_array(p),
                     omega_peak_deg_s: v.into(),
                 }
             })

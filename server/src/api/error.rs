@@ -216,7 +216,13 @@ pub fn parse_json<T: DeserializeOwned>(bytes: &[u8]) -> ApiResult<T> {
         .map_err(|e| ApiError::Malformed(format!("the body is not valid JSON: {e}")))?;
     // Well-formed: what is left is a wrong field, type or value (such as a number too large
     // for a double, 1e400).
-    serde_json::from_slice(bytes).map_err(|e| ApiError::Invalid(e.to_string()))
+    // The error names the field it is about (`limits.range_deg.FE: invalid length 1, …`).
+    serde_path_to_error::deserialize(&mut serde_json::Deserializer::from_slice(bytes)).map_err(
+        |e| match e.path().to_string() {
+            p if p == "." => ApiError::Invalid(e.into_inner().to_string()),
+            p => ApiError::Invalid(format!("{p}: {}", e.into_inner())),
+        },
+    )
 }
 
 /// Query parameters parsed into `T`; a bad query is a 400 problem.

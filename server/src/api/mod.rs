@@ -104,6 +104,7 @@ pub fn api() -> (Router<AppState>, serde_json::Value) {
         .routes(routes!(patients::create, patients::list))
         .routes(routes!(patients::get, patients::patch, patients::delete))
         .routes(routes!(patients::history))
+        .routes(routes!(patients::range_history))
         .routes(routes!(catalog::trajectories))
         .routes(routes!(catalog::preview))
         .routes(routes!(catalog::controllers))

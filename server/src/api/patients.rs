@@ -5,8 +5,8 @@ use super::auth::CurrentUser;
 use super::error::{ApiError, ApiJson, ApiQuery, ApiResult, Id, Problem};
 use super::permissions::{Allowed, CreatePatients, DeletePatients, EditPatients};
 use super::sessions::{Page, Paging};
-use crate::model::SafeRange;
-use crate::store::patients::{DeleteError, Patient};
+use crate::model::{SafeRangeInput, Side};
+use crate::store::patients::{DeleteError, Patient, RangeChange};
 use crate::store::sessions::{Filter, Session};
 use axum::Json;
 use axum::extract::State;
@@ -25,8 +25,11 @@ pub struct NewPatient {
     #[serde(default)]
     #[schema(max_length = 4000)]
     pub notes: String,
-    /// Safe range.
-    pub limits: SafeRange,
+    /// The affected side.
+    pub side: Option<Side>,
+    /// The safe range, if measured; without it no session can be scheduled (there is no
+    /// default).
+    pub limits: Option<SafeRangeInput>,
 }
 
 /// Changes to a patient; absent fields stay.
@@ -39,8 +42,10 @@ pub struct PatientPatch {
     /// New notes (at most 4000 bytes as UTF-8).
     #[schema(max_length = 4000)]
     pub notes: Option<String>,
-    /// New safe range.
-    pub limits: Option<SafeRange>,
+    /// The affected side.
+    pub side: Option<Side>,
+    /// New safe range (recorded in the range history).
+    pub limits: Option<SafeRangeInput>,
 }
 
 fn check_code(code: &str) -> ApiResult<()> {
@@ -69,15 +74,25 @@ fn taken(code: &str) -> ApiError {
     responses((status = 201, body = Patient), (status = 403, body = Problem), (status = 409, body = Problem), (status = 422, body = Problem)))]
 pub async fn create(
     State(state): State<AppState>,
-    _me: Allowed<CreatePatients>,
+    me: Allowed<CreatePatients>,
     ApiJson(body): ApiJson<NewPatient>,
 ) -> ApiResult<(StatusCode, Json<Patient>)> {
     check_code(&body.code)?;
     check_notes(&body.notes)?;
-    body.limits.validate().map_err(ApiError::Invalid)?;
+    let limits = body
+        .limits
+        .map(SafeRangeInput::into_range)
+        .transpose()
+        .map_err(ApiError::Invalid)?;
     match state
         .store
-        .create_patient(&body.code, &body.notes, &body.limits)
+        .create_patient(
+            &body.code,
+            &body.notes,
+            body.side,
+            limits.as_ref(),
+            me.user.id,
+        )
         .await
     {
         Ok(p) => Ok((StatusCode::CREATED, Json(p))),
@@ -143,7 +158,7 @@ pub async fn get(
               (status = 409, body = Problem), (status = 422, body = Problem)))]
 pub async fn patch(
     State(state): State<AppState>,
-    _me: Allowed<EditPatients>,
+    me: Allowed<EditPatients>,
     Id(id): Id,
     ApiJson(body): ApiJson<PatientPatch>,
 ) -> ApiResult<Json<Patient>> {
@@ -156,11 +171,13 @@ pub async fn patch(
         check_notes(&notes)?;
         p.notes = notes;
     }
-    if let Some(limits) = body.limits {
-        limits.validate().map_err(ApiError::Invalid)?;
-        p.limits = limits;
+    if let Some(side) = body.side {
+        p.side = Some(side);
     }
-    match state.store.update_patient(&p).await {
+    if let Some(limits) = body.limits {
+        p.limits = Some(limits.into_range().map_err(ApiError::Invalid)?);
+    }
+    match state.store.update_patient(&p, me.user.id, "entered").await {
         Ok(Some(p)) => Ok(Json(p)),
         Ok(None) => Err(ApiError::NotFound(format!("no patient {id}"))),
         Err(e) if crate::store::is_unique_violation(&e) => Err(taken(&p.code)),
@@ -220,4 +237,16 @@ pub async fn history(
     };
     let (items, total) = state.store.sessions(&f).await?;
     Ok(Json(p.page(items, total)))
+}
+
+/// Every change to a patient's safe range, oldest first, with the old and the new value.
+#[utoipa::path(get, path = "/patients/{id}/range-history", tag = "patients", params(("id" = i64, Path, description = "The id")),
+    responses((status = 200, body = Vec<RangeChange>), (status = 404, body = Problem)))]
+pub async fn range_history(
+    State(state): State<AppState>,
+    _me: CurrentUser,
+    Id(id): Id,
+) -> ApiResult<Json<Vec<RangeChange>>> {
+    find(&state, id).await?;
+    Ok(Json(state.store.range_history(id).await?))
 }

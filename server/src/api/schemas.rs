@@ -77,6 +77,12 @@ fn schemas() -> Vec<(&'static str, Value)> {
                               "AA": joint(1, "Abduction/adduction"),
                               "PS": joint(2, "Pronation/supination")}})
     };
+    let interval = |i: usize, description: &str| {
+        let hw = HARDWARE_THETA_MAX_DEG[i];
+        json!({"type": "array", "minItems": 2, "maxItems": 2,
+               "items": {"type": "number", "format": "double", "minimum": -hw, "maximum": hw},
+               "description": format!("{description} (deg), within [-{hw}, {hw}]")})
+    };
     vec![
         (
             "TrajectoryName",
@@ -90,12 +96,37 @@ fn schemas() -> Vec<(&'static str, Value)> {
                    "oneOf": [component("TrajectoryName"), component("TrajectoryObject")]}),
         ),
         (
-            "JointRangeDeg",
+            "JointThetaMaxDeg",
             per_joint(
                 "θ̄ per joint (deg), within the hardware's range.",
                 HARDWARE_THETA_MAX_DEG,
                 "deg",
             ),
+        ),
+        (
+            "PerJointRange",
+            json!({"type": "object", "additionalProperties": false,
+                   "description": "[min, max] per joint (deg), min < max, within the hardware's \
+                       range. Angles are anatomical: min is flexion, radial deviation or \
+                       pronation, max extension, ulnar deviation or supination.",
+                   "required": ["FE", "AA", "PS"],
+                   "properties": {"FE": interval(0, "Flexion (min) to extension (max)"),
+                                  "AA": interval(1, "Radial (min) to ulnar (max) deviation"),
+                                  "PS": interval(2, "Pronation (min) to supination (max)")}}),
+        ),
+        (
+            "SafeRangeInput",
+            json!({"description": "A safe range: `range_deg`, or `theta_max_deg` as shorthand \
+                       for [-θ̄, θ̄], with `theta_v_max_deg_s`.",
+                   "oneOf": [
+                       {"type": "object", "title": "range", "additionalProperties": false,
+                        "required": ["range_deg", "theta_v_max_deg_s"],
+                        "properties": {"range_deg": component("PerJointRange"),
+                                       "theta_v_max_deg_s": component("JointSpeedDegS")}},
+                       {"type": "object", "title": "symmetric", "additionalProperties": false,
+                        "required": ["theta_max_deg", "theta_v_max_deg_s"],
+                        "properties": {"theta_max_deg": component("JointThetaMaxDeg"),
+                                       "theta_v_max_deg_s": component("JointSpeedDegS")}}]}),
         ),
         (
             "JointSpeedDegS",
@@ -124,7 +155,7 @@ fn retarget(v: &mut Value) -> usize {
                         p.get("$ref") == Some(&json!("#/components/schemas/PerJointF64"));
                     let target = match name.as_str() {
                         "trajectory" if bare_object => "Trajectory",
-                        "theta_max_deg" if per_joint => "JointRangeDeg",
+                        "theta_max_deg" if per_joint => "JointThetaMaxDeg",
                         "theta_v_max_deg_s" if per_joint => "JointSpeedDegS",
                         _ => continue,
                     };
@@ -352,7 +383,7 @@ mod tests {
         // Everywhere, inlined copies too (utoipa inlines `Session` into `Page_Session`).
         for (name, target, at_least) in [
             ("trajectory", "Trajectory", 3),
-            ("theta_max_deg", "JointRangeDeg", 2),
+            ("theta_max_deg", "JointThetaMaxDeg", 2),
             ("theta_v_max_deg_s", "JointSpeedDegS", 2),
         ] {
             let mut found = Vec::new();
@@ -415,12 +446,36 @@ mod tests {
         let d = doc();
         let deg = resolve(
             &d,
-            &d["components"]["schemas"]["SafeRange"]["properties"]["theta_max_deg"],
+            &d["components"]["schemas"]["SessionBounds"]["properties"]["theta_max_deg"],
         );
         assert_eq!(deg["properties"]["FE"]["maximum"], 60.0);
         assert_eq!(deg["properties"]["AA"]["maximum"], 40.0);
         assert_eq!(deg["properties"]["PS"]["maximum"], 80.0);
         assert_eq!(deg["properties"]["PS"]["exclusiveMinimum"], 0);
+        let range = resolve(
+            &d,
+            &d["components"]["schemas"]["SafeRange"]["properties"]["range_deg"],
+        );
+        assert_eq!(range["properties"]["AA"]["items"]["minimum"], -40.0);
+        assert_eq!(range["properties"]["PS"]["items"]["maximum"], 80.0);
+        // A patient's limits are sent as a range or as the symmetric shorthand.
+        let input = resolve(
+            &d,
+            &d["components"]["schemas"]["NewPatient"]["properties"]["limits"],
+        );
+        // `Option<SafeRangeInput>`: utoipa wraps the reference in `oneOf: [null, $ref]`.
+        let input = input["oneOf"]
+            .as_array()
+            .and_then(|a| a.iter().find(|x| x.get("$ref").is_some()))
+            .map(|r| resolve(&d, r))
+            .unwrap_or_else(|| panic!("{input}"));
+        let forms: Vec<&Value> = input["oneOf"]
+            .as_array()
+            .unwrap_or_else(|| panic!("{input}"))
+            .iter()
+            .map(|f| &f["required"][0])
+            .collect();
+        assert_eq!(forms, [&json!("range_deg"), &json!("theta_max_deg")]);
         let speed = resolve(
             &d,
             &d["components"]["schemas"]["SessionBounds"]["properties"]["theta_v_max_deg_s"],

@@ -122,14 +122,12 @@ pub async fn create(
     }
     let trajectory = plan::trajectory(&body.trajectory).map_err(ApiError::Invalid)?;
     let gains = plan::gains(&body.controller, body.params.as_ref()).map_err(ApiError::Invalid)?;
-    body.bounds
-        .validate(&patient.limits)
-        .map_err(ApiError::Invalid)?;
+    let range = patient.range().map_err(ApiError::Invalid)?;
+    body.bounds.validate(range).map_err(ApiError::Invalid)?;
     gains
         .validate_for(&plan::loop_setup(&body.bounds))
         .map_err(ApiError::Invalid)?;
-    plan::check_in_range(&trajectory, body.duration_s, &patient.limits)
-        .map_err(ApiError::Invalid)?;
+    plan::check_in_range(&trajectory, body.duration_s, range).map_err(ApiError::Invalid)?;
     plan::check_in_bounds(&trajectory, body.duration_s, &body.bounds).map_err(ApiError::Invalid)?;
     let scheduled_for = match &body.scheduled_for {
         Some(s) => parse_time("scheduled_for", s)?,
@@ -312,12 +310,13 @@ pub async fn start(
     let trajectory = plan::trajectory(&s.trajectory).map_err(ApiError::Internal)?;
     let gains = plan::gains(&s.controller, Some(&s.params)).map_err(ApiError::Internal)?;
     // The patient's safe range may have narrowed since scheduling.
-    plan::check_in_range(&trajectory, s.duration_s, &patient.limits).map_err(|e| {
+    let range = patient.range().map_err(ApiError::Conflict)?;
+    plan::check_in_range(&trajectory, s.duration_s, range).map_err(|e| {
         ApiError::Conflict(format!(
             "the patient's safe range changed since scheduling: {e}"
         ))
     })?;
-    s.bounds.validate(&patient.limits).map_err(|e| {
+    s.bounds.validate(range).map_err(|e| {
         ApiError::Conflict(format!(
             "the patient's safe range changed since scheduling: {e}"
         ))
@@ -334,8 +333,8 @@ pub async fn start(
         trajectory: trajectory.clone(),
         periods: (s.duration_s * 1000.0).round() as u64,
         limits: SupervisorLimits::new(
-            patient.limits.theta_max_deg.to_array(),
-            patient.limits.theta_v_max_deg_s.to_array(),
+            range.range_deg.to_array(),
+            range.theta_v_max_deg_s.to_array(),
         ),
         disturbance: plan::disturbance(&trajectory),
     });

@@ -596,6 +596,9 @@ impl ControlThread {
             Some("a fault or e-stop is latched; reset first")
         } else if self.rest_periods < REST_PERIODS {
             Some("the wrist is still moving; a session starts with it at rest")
+        } else if !run.limits.contains(&self.last_theta_deg) {
+            // The glide would start outside the range, and the supervisor trip at once.
+            Some("the wrist rests outside the patient's safe range; move it inside first")
         } else if self.device.arm().is_err() {
             Some("the device cannot be armed")
         } else {
@@ -752,13 +755,13 @@ mod tests {
     use std::sync::atomic::{AtomicBool, Ordering};
 
     fn limits() -> SupervisorLimits {
-        SupervisorLimits::new([40.0; 3], [120.0; 3])
+        SupervisorLimits::symmetric([40.0; 3], [120.0; 3])
     }
 
     /// The server's idle limits: the hardware's. A wrist vented in motion may swing faster
     /// than a session's limits allow.
     fn idle_limits() -> SupervisorLimits {
-        SupervisorLimits::new([60.0, 40.0, 80.0], [200.0; 3])
+        SupervisorLimits::symmetric([60.0, 40.0, 80.0], [200.0; 3])
     }
 
     /// The simulated robot, reporting whether its valves are in the safe state.
@@ -1042,11 +1045,14 @@ mod tests {
     fn a_limit_violation_faults_the_session_with_its_reason() {
         let mut h = handle();
         // Group 1 moves FE to −17.6°: a 5° range of motion is left within seconds.
-        let tight = SupervisorLimits::new([5.0; 3], [120.0; 3]);
+        let tight = SupervisorLimits::symmetric([5.0; 3], [120.0; 3]);
         let mut samples = start(&mut h, run(4, 60.0, tight));
         match next_event(&mut h, &mut samples) {
             Event::Done {
-                end: End::Faulted(Fault::RangeOfMotion { joint, theta_deg }),
+                end:
+                    End::Faulted(Fault::RangeOfMotion {
+                        joint, theta_deg, ..
+                    }),
                 ..
             } => {
                 assert_eq!(joint, carpal_control::Joint::FE);
@@ -1067,7 +1073,7 @@ mod tests {
     #[test]
     fn after_an_estop_in_motion_a_session_starts_only_once_the_swing_has_died_down() {
         // A patient with a low speed limit.
-        let patient = SupervisorLimits::new([30.0, 20.0, 40.0], [20.0; 3]);
+        let patient = SupervisorLimits::symmetric([30.0, 20.0, 40.0], [20.0; 3]);
         let mut h = handle();
         let mut samples = start(&mut h, run(1, 60.0, patient));
         let t0 = Instant::now();
@@ -1097,6 +1103,42 @@ mod tests {
         shutdown(h);
     }
 
+    /// Issue 13: the range is asymmetric and need not hold the neutral posture's
+    /// neighbourhood: a range whose FE starts at 10° refuses a start from the resting 0°,
+    /// which the supervisor would trip on in the first period.
+    #[test]
+    fn a_session_does_not_start_with_the_wrist_outside_the_range() {
+        let mut h = handle();
+        wait_at_rest(&h);
+        let away = SupervisorLimits::new([[10.0, 40.0], [-40.0, 40.0], [-40.0, 40.0]], [120.0; 3]);
+        send(&mut h, ToControl::Start(run(5, 1.0, away)));
+        match next_event(&mut h, &mut Vec::new()) {
+            Event::Refused { reason, run } => {
+                assert!(
+                    reason.contains("outside the patient's safe range"),
+                    "{reason}"
+                );
+                assert_eq!(run.id, 5);
+            }
+            _ => panic!("expected Refused"),
+        }
+        // An asymmetric range that holds the posture starts.
+        let mut samples = start(
+            &mut h,
+            run(
+                6,
+                1.0,
+                SupervisorLimits::new([[-25.0, 2.0], [-40.0, 40.0], [-40.0, 40.0]], [120.0; 3]),
+            ),
+        );
+        // Group 1 takes FE negative: it completes inside [-25, 2].
+        match next_event(&mut h, &mut samples) {
+            Event::Done { end, .. } => assert_eq!(end, End::Completed),
+            _ => panic!("expected Done"),
+        }
+        shutdown(h);
+    }
+
     /// A fault while idle is news too: the supervisor's checks latch before they report, and a
     /// fault found that way was latched without a `Tripped` event or the `faulted` state, so
     /// `GET /device` said idle while every start was refused.
@@ -1107,7 +1149,7 @@ mod tests {
         let mut h = spawn(
             Box::new(device),
             Clock::Virtual,
-            SupervisorLimits::new([40.0; 3], [10.0; 3]),
+            SupervisorLimits::symmetric([40.0; 3], [10.0; 3]),
             TimingLimits::default(),
         )
         .unwrap();

@@ -25,8 +25,8 @@ pub const WINDOW: usize = 1000;
 /// What the supervisor enforces.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct SupervisorLimits {
-    /// Hard range of motion |θ| (deg), per joint.
-    pub theta_max_deg: PerJoint<f64>,
+    /// Hard range of motion `[min, max]` (deg), per joint.
+    pub range_deg: PerJoint<[f64; 2]>,
     /// Hard speed limit |θ̇| (deg/s), per joint.
     pub omega_max_deg_s: PerJoint<f64>,
     /// Measured muscle pressures must stay within [0, this] (bar) (plus a small margin).
@@ -96,14 +96,27 @@ impl LateWindow {
 }
 
 impl SupervisorLimits {
-    /// Limits for the given range of motion and speed, with the defaults for the rest.
-    pub fn new(theta_max_deg: PerJoint<f64>, omega_max_deg_s: PerJoint<f64>) -> Self {
+    /// Limits for the range of motion `[min, max]` and speed, with the defaults for the rest.
+    pub fn new(range_deg: PerJoint<[f64; 2]>, omega_max_deg_s: PerJoint<f64>) -> Self {
         SupervisorLimits {
-            theta_max_deg,
+            range_deg,
             omega_max_deg_s,
             p_max_bar: 6.2,
             stale_periods: 100,
         }
+    }
+
+    /// Limits for the symmetric range of motion `[−θ̄, θ̄]` and speed.
+    pub fn symmetric(theta_max_deg: PerJoint<f64>, omega_max_deg_s: PerJoint<f64>) -> Self {
+        SupervisorLimits::new(theta_max_deg.map(|t| [-t, t]), omega_max_deg_s)
+    }
+
+    /// Whether `theta_deg` lies inside the range of motion on every joint.
+    pub fn contains(&self, theta_deg: &PerJoint<f64>) -> bool {
+        (0..JOINTS).all(|j| {
+            let [lo, hi] = self.range_deg[j];
+            (lo..=hi).contains(&theta_deg[j])
+        })
     }
 }
 
@@ -118,6 +131,8 @@ pub enum Fault {
         joint: Joint,
         /// Its angle (deg).
         theta_deg: f64,
+        /// The range it left, `[min, max]` (deg).
+        range_deg: [f64; 2],
     },
     /// A joint moved faster than allowed.
     Speed {
@@ -169,9 +184,13 @@ impl std::fmt::Display for Fault {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         match *self {
             Fault::EStop => write!(f, "e-stop"),
-            Fault::RangeOfMotion { joint, theta_deg } => write!(
+            Fault::RangeOfMotion {
+                joint,
+                theta_deg,
+                range_deg: [lo, hi],
+            } => write!(
                 f,
-                "{} left its range of motion at {theta_deg:.1} deg",
+                "{} left its range of motion [{lo:.1}, {hi:.1}] deg at {theta_deg:.1} deg",
                 joint.name()
             ),
             Fault::Speed { joint, omega_deg_s } => {
@@ -288,10 +307,12 @@ impl Supervisor {
             if !(th.is_finite() && om.is_finite()) {
                 return Err(self.trip(Fault::NonFiniteSensor { joint }));
             }
-            if th.abs() > self.limits.theta_max_deg[j] {
+            let [lo, hi] = self.limits.range_deg[j];
+            if !(lo..=hi).contains(&th) {
                 return Err(self.trip(Fault::RangeOfMotion {
                     joint,
                     theta_deg: th,
+                    range_deg: [lo, hi],
                 }));
             }
             if om.abs() > self.limits.omega_max_deg_s[j] {
@@ -333,7 +354,7 @@ mod tests {
 
     fn sup() -> Supervisor {
         Supervisor::new(
-            SupervisorLimits::new([30.0; 3], [60.0; 3]),
+            SupervisorLimits::new([[-30.0, 25.0], [-30.0, 30.0], [-30.0, 30.0]], [60.0; 3]),
             TimingLimits::default(),
             P,
         )
@@ -369,7 +390,10 @@ mod tests {
                 ..
             }
         ));
-        assert_eq!(f.to_string(), "AA left its range of motion at -31.0 deg");
+        assert_eq!(
+            f.to_string(),
+            "AA left its range of motion [-30.0, 30.0] deg at -31.0 deg"
+        );
         // Latched: a good period afterwards still reports the first fault.
         assert_eq!(s.check_period(0, &meas(2)), Err(f));
         assert_eq!(s.estop(), f, "the first reason is kept");
@@ -405,6 +429,26 @@ mod tests {
             sup().check_command(&c),
             Err(Fault::NonFiniteCommand { joint: Joint::AA })
         ));
+    }
+
+    /// Issue 13: the range is asymmetric. FE's is [-30, 25] here: 26° trips, −29° does not.
+    #[test]
+    fn the_range_of_motion_is_checked_against_each_end() {
+        let mut m = meas(1);
+        m.theta_deg[0] = -29.0;
+        assert_eq!(sup().check_period(0, &m), Ok(()));
+        m.theta_deg[0] = 26.0;
+        let f = sup().check_period(0, &m).unwrap_err();
+        assert_eq!(
+            f,
+            Fault::RangeOfMotion {
+                joint: Joint::FE,
+                theta_deg: 26.0,
+                range_deg: [-30.0, 25.0]
+            }
+        );
+        assert!(sup().limits.contains(&[-29.0, 0.0, 0.0]));
+        assert!(!sup().limits.contains(&[25.5, 0.0, 0.0]));
     }
 
     #[test]
@@ -452,9 +496,9 @@ mod tests {
             late_max_per_window: 200,
             ..TimingLimits::default()
         };
-        let mut s = Supervisor::new(SupervisorLimits::new([30.0; 3], [60.0; 3]), timing, P);
+        let mut s = Supervisor::new(SupervisorLimits::symmetric([30.0; 3], [60.0; 3]), timing, P);
         // A session's motion limits replace the idle ones; the timing limit stays.
-        s.set_limits(SupervisorLimits::new([20.0; 3], [30.0; 3]));
+        s.set_limits(SupervisorLimits::symmetric([20.0; 3], [30.0; 3]));
         for k in 0..200 {
             assert_eq!(s.check_period(2_000_000, &meas(1 + k)), Ok(()));
         }

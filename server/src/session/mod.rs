@@ -298,7 +298,7 @@ mod tests {
         let h = spawn(
             Box::new(device),
             Clock::Virtual,
-            SupervisorLimits::new([60.0; 3], [200.0; 3]),
+            SupervisorLimits::symmetric([60.0; 3], [200.0; 3]),
             TimingLimits::default(),
         )
         .unwrap();
@@ -342,7 +342,7 @@ mod tests {
             controller: Gains::default_for(ControllerKind::Pid).build(sim.loop_setup()),
             trajectory: Trajectory::Group1,
             periods: 1000,
-            limits: SupervisorLimits::new([40.0; 3], [100.0; 3]),
+            limits: SupervisorLimits::symmetric([40.0; 3], [100.0; 3]),
             disturbance: Disturbance::None,
         });
         // Paused time: the 5 s wait for the answer elapses at once.

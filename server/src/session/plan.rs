@@ -101,16 +101,18 @@ pub fn trajectory(spec: &serde_json::Value) -> Result<Trajectory, String> {
     Ok(t)
 }
 
-/// The largest |θd| and |θ̇d| per joint over `[0, duration_s]`, sampled at 1 kHz (and for
-/// min-jerk moves taken from the waypoints too).
-pub fn extremes(t: &Trajectory, duration_s: f64) -> ([f64; JOINTS], [f64; JOINTS]) {
+/// θd's range `[min, max]` and the largest |θ̇d| per joint over `[0, duration_s]`, sampled at
+/// 1 kHz (and for min-jerk moves taken from the waypoints too).
+pub fn extremes(t: &Trajectory, duration_s: f64) -> ([[f64; 2]; JOINTS], [f64; JOINTS]) {
     let n = (duration_s * 1000.0).round() as usize;
-    let (mut p, mut v) = ([0.0f64; JOINTS], [0.0f64; JOINTS]);
+    let mut p = [[f64::INFINITY, f64::NEG_INFINITY]; JOINTS];
+    let mut v = [0.0f64; JOINTS];
+    let widen = |r: &mut [f64; 2], theta: f64| *r = [r[0].min(theta), r[1].max(theta)];
     for k in 0..=n {
         let r = t.reference(k as f64 * 1e-3);
-        for j in 0..JOINTS {
-            p[j] = p[j].max(r.theta_deg[j].abs());
-            v[j] = v[j].max(r.omega_deg_s[j].abs());
+        for (j, (pj, vj)) in p.iter_mut().zip(&mut v).enumerate() {
+            widen(pj, r.theta_deg[j]);
+            *vj = vj.max(r.omega_deg_s[j].abs());
         }
     }
     // A min-jerk move shorter than a period can fall between samples: take its end postures
@@ -122,10 +124,11 @@ pub fn extremes(t: &Trajectory, duration_s: f64) -> ([f64; JOINTS], [f64; JOINTS
             if w[0].t_s < 0.0 || w[1].t_s > duration_s || span_s <= 0.0 {
                 continue;
             }
-            for j in 0..JOINTS {
+            for (j, (pj, vj)) in p.iter_mut().zip(&mut v).enumerate() {
                 let (a, b) = (w[0].theta_deg[j], w[1].theta_deg[j]);
-                p[j] = p[j].max(a.abs()).max(b.abs());
-                v[j] = v[j].max(1.875 * (b - a).abs() / span_s);
+                widen(pj, a);
+                widen(pj, b);
+                *vj = vj.max(1.875 * (b - a).abs() / span_s);
             }
         }
     }
@@ -137,7 +140,7 @@ pub fn check_in_range(t: &Trajectory, duration_s: f64, range: &SafeRange) -> Res
     check_within(
         t,
         duration_s,
-        range.theta_max_deg.to_array(),
+        range.range_deg.to_array(),
         range.theta_v_max_deg_s.to_array(),
         false,
         "the patient's safe range",
@@ -160,18 +163,18 @@ pub fn check_in_bounds(
     check_within(
         t,
         duration_s,
-        bounds.theta_max_deg.to_array(),
+        bounds.theta_max_deg.to_array().map(|b| [-b, b]),
         bounds.theta_v_max_deg_s.to_array(),
         true,
         "the session's state bounds",
     )
 }
 
-/// θd and θ̇d within `pmax` (deg) and `vmax` (deg/s) per joint; `strict`: below them.
+/// θd within `range` (deg) and |θ̇d| within `vmax` (deg/s) per joint; `strict`: inside them.
 fn check_within(
     t: &Trajectory,
     duration_s: f64,
-    pmax: [f64; JOINTS],
+    range: [[f64; 2]; JOINTS],
     vmax: [f64; JOINTS],
     strict: bool,
     what: &str,
@@ -185,12 +188,18 @@ fn check_within(
     };
     for j in Joint::ALL {
         let i = j.index();
-        if beyond(p[i], pmax[i]) {
+        let ([lo, hi], [min, max]) = (range[i], p[i]);
+        let at = if beyond(max, hi) {
+            Some(max)
+        } else if beyond(-min, -lo) {
+            Some(min)
+        } else {
+            None
+        };
+        if let Some(x) = at {
             return Err(format!(
-                "the trajectory reaches {:.2} deg on {}, {how} {what} of {} deg",
-                p[i],
-                j.name(),
-                pmax[i]
+                "the trajectory reaches {x:.2} deg on {}, {how} {what} of [{lo}, {hi}] deg",
+                j.name()
             ));
         }
         if beyond(v[i], vmax[i]) {
@@ -291,11 +300,7 @@ mod tests {
 
     fn range(p: f64, v: f64) -> SafeRange {
         SafeRange {
-            theta_max_deg: PerJointF64 {
-                FE: p,
-                AA: p,
-                PS: p,
-            },
+            range_deg: crate::model::PerJointRange::symmetric([p; 3]),
             theta_v_max_deg_s: PerJointF64 {
                 FE: v,
                 AA: v,
@@ -307,12 +312,20 @@ mod tests {
     #[test]
     fn group1_fits_the_example_patient_and_not_a_narrow_one() {
         let t = trajectory(&serde_json::json!("group1")).unwrap();
-        // |θd_FE| peaks near 16·1.1 = 17.6 deg.
+        // θd_FE reaches about −16·1.1 = −17.6 deg, and goes a little positive at the start.
         let (p, _) = extremes(&t, 60.0);
-        assert!(p[0] > 17.0 && p[0] < 17.7, "{p:?}");
+        assert!(p[0][0] < -17.0 && p[0][0] > -17.7, "{p:?}");
+        assert!(p[0][1] < 1.0, "{p:?}");
         assert!(check_in_range(&t, 60.0, &range(30.0, 60.0)).is_ok());
         let e = check_in_range(&t, 60.0, &range(10.0, 60.0)).unwrap_err();
-        assert!(e.contains("FE") && e.contains("10 deg"), "{e}");
+        assert!(e.contains("FE") && e.contains("[-10, 10] deg"), "{e}");
+        // Asymmetric: a range open to flexion and closed to extension takes it.
+        let mut r = range(30.0, 60.0);
+        r.range_deg.FE = [-20.0, p[0][1] + 0.5];
+        assert!(check_in_range(&t, 60.0, &r).is_ok());
+        r.range_deg.FE = [-17.0, 30.0];
+        let e = check_in_range(&t, 60.0, &r).unwrap_err();
+        assert!(e.contains("reaches -17.") && e.contains("[-17, 30]"), "{e}");
     }
 
     #[test]

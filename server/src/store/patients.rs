@@ -1,7 +1,8 @@
-//! Patients: a pseudonymous code, free-text notes and the safe range.
+//! Patients: a pseudonymous code, free-text notes, the affected side and the safe range, with
+//! the history of every change to the range.
 
 use super::{Error, Store, now};
-use crate::model::SafeRange;
+use crate::model::{SafeRange, Side};
 
 /// A patient record.
 #[derive(Clone, Debug, PartialEq, serde::Serialize, utoipa::ToSchema)]
@@ -12,12 +13,49 @@ pub struct Patient {
     pub code: String,
     /// Free-text notes.
     pub notes: String,
-    /// The safe range the supervisor enforces in this patient's sessions.
-    pub limits: SafeRange,
+    /// The affected side, if recorded.
+    pub side: Option<Side>,
+    /// The safe range the supervisor enforces in this patient's sessions and assessments;
+    /// null until a therapist enters one or accepts an assessment's suggestion (no session can
+    /// be scheduled until then).
+    pub limits: Option<SafeRange>,
     /// Created (RFC 3339).
     pub created_at: String,
     /// Last changed (RFC 3339).
     pub updated_at: String,
+}
+
+impl Patient {
+    /// The safe range, or why a session cannot have one.
+    pub fn range(&self) -> Result<&SafeRange, String> {
+        self.limits.as_ref().ok_or_else(|| {
+            format!(
+                "patient {} has no safe range yet: enter one (PATCH /patients/{}) or accept an \
+                 assessment's suggested range",
+                self.code, self.id
+            )
+        })
+    }
+}
+
+/// One change to a patient's safe range.
+#[derive(Clone, Debug, PartialEq, serde::Serialize, utoipa::ToSchema)]
+pub struct RangeChange {
+    /// Entry id.
+    pub id: i64,
+    /// Whose range.
+    pub patient_id: i64,
+    /// When (RFC 3339).
+    pub at: String,
+    /// Who (none for the server: the migration).
+    pub user_id: Option<i64>,
+    /// Why: `entered` (created or edited), `assessment:N` (its suggestion accepted) or
+    /// `migration` (the range as it stood when the asymmetric range came in).
+    pub source: String,
+    /// The range before (null: none).
+    pub old: Option<SafeRange>,
+    /// The range after.
+    pub new: Option<SafeRange>,
 }
 
 #[derive(sqlx::FromRow)]
@@ -25,9 +63,25 @@ struct Row {
     id: i64,
     code: String,
     notes: String,
+    side: Option<String>,
     limits: String,
     created_at: String,
     updated_at: String,
+}
+
+#[derive(sqlx::FromRow)]
+struct RangeRow {
+    id: i64,
+    patient_id: i64,
+    at: String,
+    user_id: Option<i64>,
+    source: String,
+    old: String,
+    new: String,
+}
+
+fn decode<T: serde::de::DeserializeOwned>(s: &str) -> Result<T, Error> {
+    serde_json::from_str(s).map_err(|e| Error::Decode(Box::new(e)))
 }
 
 impl TryFrom<Row> for Patient {
@@ -37,14 +91,20 @@ impl TryFrom<Row> for Patient {
             id: r.id,
             code: r.code,
             notes: r.notes,
-            limits: serde_json::from_str(&r.limits).map_err(|e| Error::Decode(Box::new(e)))?,
+            side: match r.side.as_deref() {
+                None => None,
+                Some(s) => Some(
+                    Side::parse(s).ok_or_else(|| Error::Decode(format!("bad side {s}").into()))?,
+                ),
+            },
+            limits: decode(&r.limits)?,
             created_at: r.created_at,
             updated_at: r.updated_at,
         })
     }
 }
 
-const COLUMNS: &str = "id, code, notes, limits, created_at, updated_at";
+const COLUMNS: &str = "id, code, notes, side, limits, created_at, updated_at";
 
 /// Why a patient could not be deleted.
 pub enum DeleteError {
@@ -57,26 +117,35 @@ pub enum DeleteError {
 }
 
 impl Store {
-    /// Create a patient.
+    /// Create a patient; a range given is the first entry of their range history, by `user_id`.
     pub async fn create_patient(
         &self,
         code: &str,
         notes: &str,
-        limits: &SafeRange,
+        side: Option<Side>,
+        limits: Option<&SafeRange>,
+        user_id: i64,
     ) -> Result<Patient, Error> {
         let t = now();
+        let mut tx = self.pool().begin_with("BEGIN IMMEDIATE").await?;
         let row: Row = sqlx::query_as(&format!(
-            "INSERT INTO patients (code, notes, limits, created_at, updated_at) \
-             VALUES (?, ?, ?, ?, ?) RETURNING {COLUMNS}"
+            "INSERT INTO patients (code, notes, side, limits, created_at, updated_at) \
+             VALUES (?, ?, ?, ?, ?, ?) RETURNING {COLUMNS}"
         ))
         .bind(code)
         .bind(notes)
-        .bind(json(limits))
+        .bind(side.map(Side::as_str))
+        .bind(json(&limits))
         .bind(&t)
         .bind(&t)
-        .fetch_one(self.pool())
+        .fetch_one(&mut *tx)
         .await?;
-        row.try_into()
+        let p = Patient::try_from(row)?;
+        if p.limits.is_some() {
+            record_range(&mut tx, p.id, &t, Some(user_id), "entered", None, p.limits).await?;
+        }
+        tx.commit().await?;
+        Ok(p)
     }
 
     /// A patient by id.
@@ -120,20 +189,64 @@ impl Store {
         Ok((items, total))
     }
 
-    /// Replace a patient's code, notes and safe range; `None` if there is no such patient.
-    pub async fn update_patient(&self, p: &Patient) -> Result<Option<Patient>, Error> {
-        let row: Option<Row> = sqlx::query_as(&format!(
-            "UPDATE patients SET code = ?, notes = ?, limits = ?, updated_at = ? WHERE id = ? \
-             RETURNING {COLUMNS}"
+    /// Replace a patient's code, notes, side and safe range; `None` if there is no such
+    /// patient. A changed range goes into the range history with its old value, by `user_id`,
+    /// for `source` (`entered`, `assessment:N`), in the same transaction.
+    pub async fn update_patient(
+        &self,
+        p: &Patient,
+        user_id: i64,
+        source: &str,
+    ) -> Result<Option<Patient>, Error> {
+        let t = now();
+        let mut tx = self.pool().begin_with("BEGIN IMMEDIATE").await?;
+        let old: Option<String> = sqlx::query_scalar("SELECT limits FROM patients WHERE id = ?")
+            .bind(p.id)
+            .fetch_optional(&mut *tx)
+            .await?;
+        let Some(old) = old else { return Ok(None) };
+        let old: Option<SafeRange> = decode(&old)?;
+        let row: Row = sqlx::query_as(&format!(
+            "UPDATE patients SET code = ?, notes = ?, side = ?, limits = ?, updated_at = ? \
+             WHERE id = ? RETURNING {COLUMNS}"
         ))
         .bind(&p.code)
         .bind(&p.notes)
+        .bind(p.side.map(Side::as_str))
         .bind(json(&p.limits))
-        .bind(now())
+        .bind(&t)
         .bind(p.id)
-        .fetch_optional(self.pool())
+        .fetch_one(&mut *tx)
         .await?;
-        row.map(Patient::try_from).transpose()
+        if old != p.limits {
+            record_range(&mut tx, p.id, &t, Some(user_id), source, old, p.limits).await?;
+        }
+        tx.commit().await?;
+        Patient::try_from(row).map(Some)
+    }
+
+    /// Every change to patient `id`'s safe range, oldest first.
+    pub async fn range_history(&self, id: i64) -> Result<Vec<RangeChange>, Error> {
+        let rows: Vec<RangeRow> = sqlx::query_as(
+            "SELECT id, patient_id, at, user_id, source, old, new FROM range_history \
+             WHERE patient_id = ? ORDER BY id",
+        )
+        .bind(id)
+        .fetch_all(self.pool())
+        .await?;
+        rows.into_iter()
+            .map(|r| {
+                Ok(RangeChange {
+                    id: r.id,
+                    patient_id: r.patient_id,
+                    at: r.at,
+                    user_id: r.user_id,
+                    source: r.source,
+                    old: decode(&r.old)?,
+                    new: decode(&r.new)?,
+                })
+            })
+            .collect()
     }
 
     /// Delete a patient who has no session history (cancelled sessions go with them).
@@ -156,6 +269,11 @@ impl Store {
         if kept > 0 {
             return Err(DeleteError::HasHistory(kept));
         }
+        sqlx::query("DELETE FROM range_history WHERE patient_id = ?")
+            .bind(id)
+            .execute(&mut *tx)
+            .await
+            .map_err(DeleteError::Store)?;
         sqlx::query("DELETE FROM sessions WHERE patient_id = ?")
             .bind(id)
             .execute(&mut *tx)
@@ -172,6 +290,41 @@ impl Store {
         }
         tx.commit().await.map_err(DeleteError::Store)
     }
+}
+
+/// One entry of the range history, and the audit log's line for it.
+async fn record_range(
+    tx: &mut sqlx::SqliteConnection,
+    patient_id: i64,
+    at: &str,
+    user_id: Option<i64>,
+    source: &str,
+    old: Option<SafeRange>,
+    new: Option<SafeRange>,
+) -> Result<(), Error> {
+    let (old, new) = (json(&old), json(&new));
+    sqlx::query(
+        "INSERT INTO range_history (patient_id, at, user_id, source, old, new) \
+         VALUES (?, ?, ?, ?, ?, ?)",
+    )
+    .bind(patient_id)
+    .bind(at)
+    .bind(user_id)
+    .bind(source)
+    .bind(&old)
+    .bind(&new)
+    .execute(&mut *tx)
+    .await?;
+    sqlx::query(
+        "INSERT INTO audit (at, user_id, action, target, detail) VALUES (?, ?, 'range', ?, ?)",
+    )
+    .bind(at)
+    .bind(user_id)
+    .bind(format!("patient:{patient_id}"))
+    .bind(format!("{source}: {old} -> {new}"))
+    .execute(&mut *tx)
+    .await?;
+    Ok(())
 }
 
 /// A value as JSON text (for the JSON columns).

@@ -1,6 +1,6 @@
 // Patient history: every session with its status and metrics, and the trends over sessions
 // (RMSE, e_m, settling time per joint) so progress shows at a glance.
-import { get, JOINTS } from '../api.js';
+import { get, JOINTS, rangeText } from '../api.js';
 import { h, num, fmtDateTime, statusBadge, trajName } from '../util.js';
 import { can } from '../roles.js';
 import { plot, COLORS } from '../plot.js';
@@ -17,7 +17,9 @@ export async function render(main, { parts, app }) {
       can(app.user, 'editPatients') ? h('a.button.secondary', { href: `#/patients/${id}/edit` }, 'Edit') : null,
       can(app.user, 'schedule') ? h('a.button.primary', { href: `#/setup?patient=${id}` }, 'New session') : null)),
   p.notes ? h('p', p.notes) : null,
-  h('p.range', 'Safe range: ', JOINTS.map((j) => h('span.chip', `${j} ±${p.limits.theta_max_deg[j]}° · ${p.limits.theta_v_max_deg_s[j]}°/s`))));
+  h('p.range', 'Safe range: ', p.limits ? JOINTS.map((j) => h('span.chip', `${j} ${rangeText(p.limits, j)}`))
+    : h('span.chip.warn', 'none yet: enter one, or accept an assessment\'s suggestion, before a session'),
+  p.side ? h('span.muted', ` · ${p.side} side`) : null));
 
   const withMetrics = sessions.filter((s) => s.metrics);
   const plots = [];

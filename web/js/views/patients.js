@@ -1,5 +1,5 @@
 // Patients: the list with search, and the create/edit form with the safe range per joint.
-import { get, post, patch, del, JOINTS, JOINT_NAMES, HW_THETA_MAX, HW_OMEGA_MAX } from '../api.js';
+import { get, post, patch, del, JOINTS, JOINT_NAMES, HW_THETA_MAX, HW_OMEGA_MAX, RANGE_ENDS, rangeText } from '../api.js';
 import { h, problemBox, toast } from '../util.js';
 import { can } from '../roles.js';
 import { navigate } from '../app.js';
@@ -25,7 +25,7 @@ async function list(main, app, q) {
     body.replaceChildren(...r.items.map((p) => h('tr', { dataset: { patient: p.id } },
       h('td.code', h('a', { href: `#/history/${p.id}` }, p.code)),
       h('td', p.notes),
-      h('td.range', JOINTS.map((j) => h('span.chip', `${j} ±${p.limits.theta_max_deg[j]}° · ${p.limits.theta_v_max_deg_s[j]}°/s`))),
+      h('td.range', p.limits ? JOINTS.map((j) => h('span.chip', `${j} ${rangeText(p.limits, j)}`)) : h('span.chip.warn', 'no safe range yet')),
       h('td.actions', h('div',
         h('a.button.secondary', { href: `#/history/${p.id}` }, 'History'),
         can(app.user, 'editPatients') ? h('a.button.secondary', { href: `#/patients/${p.id}/edit` }, 'Edit') : null,
@@ -38,7 +38,7 @@ async function list(main, app, q) {
     h('div.view-head', h('h1', 'Patients ', count),
       can(app.user, 'editPatients') ? h('a.button.primary#new-patient', { href: '#/patients/new' }, 'New patient') : null),
     h('div.search', search),
-    h('table.list', h('thead', h('tr', ['Code', 'Notes', 'Safe range (θ̄ · θ̄v)', ''].map((c) => h('th', c)))), body));
+    h('table.list', h('thead', h('tr', ['Code', 'Notes', 'Safe range (min…max · θ̄v)', ''].map((c) => h('th', c)))), body));
   await load();
   search.focus();
 }
@@ -51,33 +51,51 @@ function form(main, app, patient) {
   const problem = problemBox();
   const code = h('input#code', { required: true, maxLength: 64, value: patient?.code || '', autocomplete: 'off' });
   const notes = h('textarea#notes', { rows: 2 }, patient?.notes || '');
-  const lim = patient?.limits || {
-    theta_max_deg: { FE: 30, AA: 20, PS: 40 }, theta_v_max_deg_s: { FE: 60, AA: 60, PS: 60 },
-  };
+  const side = h('select#side', h('option', { value: '' }, 'not recorded'),
+    h('option', { value: 'left' }, 'left'), h('option', { value: 'right' }, 'right'));
+  side.value = patient?.side || '';
+  // No default range: a new patient's fields start empty (issue 13).
+  const lim = patient?.limits;
   const inputs = {};
   const rows = JOINTS.map((j) => {
+    const hw = HW_THETA_MAX[j];
+    const [lo, hi] = lim ? lim.range_deg[j] : ['', ''];
+    const number = (id, value, min, max, label) => h(`input#${id}`, { type: 'number', step: 'any', min, max, value, 'aria-label': label });
     inputs[j] = {
-      theta: h(`input#theta-${j}`, { type: 'number', step: 'any', min: 0, max: HW_THETA_MAX[j], required: true, value: lim.theta_max_deg[j] }),
-      omega: h(`input#omega-${j}`, { type: 'number', step: 'any', min: 0, max: HW_OMEGA_MAX, required: true, value: lim.theta_v_max_deg_s[j] }),
+      lo: number(`min-${j}`, lo, -hw, hw, `${j} ${RANGE_ENDS[j][0]} end (deg)`),
+      hi: number(`max-${j}`, hi, -hw, hw, `${j} ${RANGE_ENDS[j][1]} end (deg)`),
+      omega: number(`omega-${j}`, lim ? lim.theta_v_max_deg_s[j] : '', 0, HW_OMEGA_MAX, `${j} speed limit (deg/s)`),
     };
     return h('tr',
       h('th', j, h('small.muted', ` ${JOINT_NAMES[j]}`)),
-      h('td', inputs[j].theta, h('small.muted', ` ° (≤ ${HW_THETA_MAX[j]})`)),
+      h('td', inputs[j].lo, h('small.muted', ` ° ${RANGE_ENDS[j][0]} (≥ −${hw})`)),
+      h('td', inputs[j].hi, h('small.muted', ` ° ${RANGE_ENDS[j][1]} (≤ ${hw})`)),
       h('td', inputs[j].omega, h('small.muted', ` °/s (≤ ${HW_OMEGA_MAX})`)));
   });
-  // The server's rules (docs/api.md): finite, > 0, within the hardware's range.
+  // The server's rules (docs/api.md): finite, min < max, within the hardware's range; speeds
+  // > 0 and within the hardware's limit. All fields empty: no range (yet).
   function collect() {
-    const limits = { theta_max_deg: {}, theta_v_max_deg_s: {} };
+    if (!code.value.trim()) throw new Error('The code is required');
+    const body = { code: code.value.trim(), notes: notes.value };
+    if (side.value) body.side = side.value;
+    const fields = JOINTS.flatMap((j) => [inputs[j].lo, inputs[j].hi, inputs[j].omega]);
+    if (fields.every((f) => f.value.trim() === '')) {
+      if (lim) throw new Error('A safe range cannot be removed; enter the new one');
+      return body;
+    }
+    const limits = { range_deg: {}, theta_v_max_deg_s: {} };
     for (const j of JOINTS) {
-      const t = Number(inputs[j].theta.value);
-      const v = Number(inputs[j].omega.value);
-      if (!(Number.isFinite(t) && t > 0 && t <= HW_THETA_MAX[j])) throw new Error(`θ̄ ${j} must be > 0 and ≤ ${HW_THETA_MAX[j]}°`);
+      const [lo, hi, v] = [inputs[j].lo, inputs[j].hi, inputs[j].omega].map((f) => (f.value.trim() === '' ? NaN : Number(f.value)));
+      const hw = HW_THETA_MAX[j];
+      if (!(Number.isFinite(lo) && Number.isFinite(hi))) throw new Error(`${j}: enter both ends of the range, or leave every field empty`);
+      if (!(lo < hi)) throw new Error(`${j}: the ${RANGE_ENDS[j][0]} end (${lo}°) must be below the ${RANGE_ENDS[j][1]} end (${hi}°)`);
+      if (lo < -hw || hi > hw) throw new Error(`${j}: the range must lie within the hardware's −${hw}…${hw}°`);
       if (!(Number.isFinite(v) && v > 0 && v <= HW_OMEGA_MAX)) throw new Error(`θ̄v ${j} must be > 0 and ≤ ${HW_OMEGA_MAX}°/s`);
-      limits.theta_max_deg[j] = t;
+      limits.range_deg[j] = [lo, hi];
       limits.theta_v_max_deg_s[j] = v;
     }
-    if (!code.value.trim()) throw new Error('The code is required');
-    return { code: code.value.trim(), notes: notes.value, limits };
+    body.limits = limits;
+    return body;
   }
   main.append(h('h1', patient ? `Edit ${patient.code}` : 'New patient'),
     h('form.card.patient-form', {
@@ -95,9 +113,12 @@ function form(main, app, patient) {
     },
     h('label', { for: 'code' }, 'Code (pseudonymous)'), code,
     h('label', { for: 'notes' }, 'Notes'), notes,
+    h('label', { for: 'side' }, 'Affected side'), side,
     h('h2', 'Safe range'),
-    h('p.muted', 'Enforced during every session of this patient: the robot is vented the moment a joint leaves it.'),
-    h('table.form-grid', h('thead', h('tr', h('th', 'Joint'), h('th', 'θ̄ max angle'), h('th', 'θ̄v max speed'))), h('tbody', rows)),
+    h('p.muted', 'Enforced during every session of this patient: the robot is vented the moment a joint leaves it. ',
+      'Angles from neutral: negative towards flexion, radial deviation and pronation. ',
+      lim ? 'Every change is kept in the range history.' : 'Leave it empty until it is measured: no session can be scheduled before.'),
+    h('table.form-grid', h('thead', h('tr', h('th', 'Joint'), h('th', 'min'), h('th', 'max'), h('th', 'θ̄v max speed'))), h('tbody', rows)),
     problem,
     h('div.buttons', h('button.primary#save-patient', { type: 'submit' }, 'Save'),
       h('a.button.secondary', { href: patient ? `#/history/${patient.id}` : '#/patients' }, 'Cancel'),

@@ -55,20 +55,24 @@ export async function render(main, { query, app }) {
     const data = [x];
     const outside = [];
     for (const j of JOINTS) {
-      const lim = p.limits.theta_max_deg[j];
+      const [lo, hi] = p.limits ? p.limits.range_deg[j] : [null, null];
       series.push({ label: `θd ${j}`, stroke: COLORS[j] });
       data.push(pv.theta_d_deg[j]);
-      series.push({ label: `+θ̄ ${j}`, stroke: COLORS[j], dash: [6, 6], width: 1 });
-      data.push(constant(x, lim));
-      series.push({ label: `−θ̄ ${j}`, stroke: COLORS[j], dash: [6, 6], width: 1 });
-      data.push(constant(x, -lim));
-      const peak = Math.max(...pv.theta_d_deg[j].map(Math.abs));
+      series.push({ label: `max ${j}`, stroke: COLORS[j], dash: [6, 6], width: 1 });
+      data.push(constant(x, hi));
+      series.push({ label: `min ${j}`, stroke: COLORS[j], dash: [6, 6], width: 1 });
+      data.push(constant(x, lo));
+      if (!p.limits) continue;
+      const top = Math.max(...pv.theta_d_deg[j]);
+      const bottom = Math.min(...pv.theta_d_deg[j]);
       const vpeak = Math.max(...pv.omega_d_deg_s[j].map(Math.abs));
-      if (peak > lim) outside.push(`${j} reaches ${peak.toFixed(1)}° (safe range ±${lim}°)`);
+      if (top > hi) outside.push(`${j} reaches ${top.toFixed(1)}° (safe range ${lo}…${hi}°)`);
+      if (bottom < lo) outside.push(`${j} reaches ${bottom.toFixed(1)}° (safe range ${lo}…${hi}°)`);
       if (vpeak > p.limits.theta_v_max_deg_s[j]) outside.push(`${j} moves at ${vpeak.toFixed(1)}°/s (safe range ${p.limits.theta_v_max_deg_s[j]}°/s)`);
     }
-    previewNote.textContent = outside.length ? `Outside ${p.code}'s safe range: ${outside.join('; ')}. The server will refuse it.` : `Inside ${p.code}'s safe range on every joint.`;
-    previewNote.classList.toggle('warn', outside.length > 0);
+    if (!p.limits) previewNote.textContent = `${p.code} has no safe range yet: enter one on the patient's page, or accept an assessment's suggestion. The server will refuse a session until then.`;
+    else previewNote.textContent = outside.length ? `Outside ${p.code}'s safe range: ${outside.join('; ')}. The server will refuse it.` : `Inside ${p.code}'s safe range on every joint.`;
+    previewNote.classList.toggle('warn', !p.limits || outside.length > 0);
     const title = `θd preview (${d} s) with the patient's safe range`;
     // Same series every time: update in place, so the form below never jumps under a click.
     if (previewPlot) {
@@ -91,8 +95,9 @@ export async function render(main, { query, app }) {
       if (t > HW_THETA_MAX[j]) throw new Error(`bounds.theta_max_deg.${j} = ${t} deg is beyond the hardware's range of ${HW_THETA_MAX[j]} deg`);
       if (!(Number.isFinite(v) && v > 0)) throw new Error(`bounds.theta_v_max_deg_s.${j} must be a finite number > 0`);
       if (v > HW_OMEGA_MAX) throw new Error(`bounds.theta_v_max_deg_s.${j} = ${v} deg/s is beyond the hardware's range of ${HW_OMEGA_MAX} deg/s`);
-      if (b.target === 'state' && t > p.limits.theta_max_deg[j]) throw new Error(`bounds.theta_max_deg.${j} = ${t} deg is beyond the patient's safe range of ${p.limits.theta_max_deg[j]} deg`);
-      if (b.target === 'state' && v > p.limits.theta_v_max_deg_s[j]) throw new Error(`bounds.theta_v_max_deg_s.${j} = ${v} deg/s is beyond the patient's safe range of ${p.limits.theta_v_max_deg_s[j]} deg/s`);
+      const [lo, hi] = p.limits ? p.limits.range_deg[j] : [-Infinity, Infinity];
+      if (b.target === 'state' && (-t < lo || t > hi)) throw new Error(`bounds.theta_max_deg.${j} = ${t} deg: [-${t}, ${t}] deg reaches beyond the patient's safe range of [${lo}, ${hi}] deg`);
+      if (b.target === 'state' && p.limits && v > p.limits.theta_v_max_deg_s[j]) throw new Error(`bounds.theta_v_max_deg_s.${j} = ${v} deg/s is beyond the patient's safe range of ${p.limits.theta_v_max_deg_s[j]} deg/s`);
       b.theta_max_deg[j] = t;
       b.theta_v_max_deg_s[j] = v;
     }
