@@ -26,6 +26,8 @@
 //! - [`torque_sensor`]: the disturbance estimators read as a patient-torque sensor, scored
 //!   against the simulated patient's true torque.
 //! - [`tune`]: the fair tuning procedure: one search, one budget, for every controller.
+//! - [`assessment`]: robot-run patient assessments (passive and active range of motion,
+//!   resistance to passive movement) as allocation-free programs for the control thread.
 //!
 //! Units: every public quantity names its unit (`theta_deg`, `dp_bar`, `t_s`). The plant works
 //! in SI internally and converts at its boundary.
@@ -33,6 +35,7 @@
 // Per-joint numerics index several parallel arrays by joint; indexed loops say that best.
 #![allow(clippy::needless_range_loop)]
 
+pub mod assessment;
 pub mod baseline;
 pub mod constraint;
 pub mod controllers;

@@ -373,6 +373,50 @@ impl PlantParams {
         self.joints.map(|j| j.p0_bar)
     }
 
+    /// The net torque of joint `j`'s muscle pair (N·m, positive toward +θ) at θ (deg) and θ̇
+    /// (deg/s) with the muscles at pressures `pa_bar`, `pb_bar` (agonist, antagonist): eqs 2-7
+    /// as [`Plant::step`] computes them, without hysteresis, creep or coupling. Gravity
+    /// (`mgl_nm·sin θ`) is not in it.
+    pub fn muscle_torque_nm(
+        &self,
+        j: usize,
+        theta_deg: f64,
+        omega_deg_s: f64,
+        pa_bar: f64,
+        pb_bar: f64,
+    ) -> f64 {
+        let th = theta_deg * DEG;
+        let (m, jp) = (&self.muscle, &self.joints[j]);
+        pair_torque(
+            m,
+            jp,
+            th.sin_cos(),
+            th,
+            omega_deg_s * DEG,
+            pa_bar,
+            pb_bar,
+            1.0,
+        )
+    }
+
+    /// The largest static torque (N·m) joint `j` can apply at θ (deg) toward +θ (`toward_max`)
+    /// or −θ, signed: the muscle torque at the saturated command ΔP = ±dp_max (both muscles in
+    /// the valve range), less gravity. Negative where even full pressure cannot hold the joint
+    /// there unaided; the static equilibrium of a stalled stroke is where it meets the
+    /// patient's torque.
+    pub fn torque_capacity_nm(&self, j: usize, theta_deg: f64, toward_max: bool) -> f64 {
+        let p0 = self.joints[j].p0_bar;
+        let lim = crate::joint::InputLimits::from_p0(
+            self.p0_bar(),
+            self.valve.p_min_bar,
+            self.valve.p_max_bar,
+        );
+        let du = if toward_max { 1.0 } else { -1.0 } * lim.dp_max_bar[j];
+        let t = self.muscle_torque_nm(j, theta_deg, 0.0, p0 + du, p0 - du)
+            - self.joints[j].mgl_nm * (theta_deg * DEG).sin();
+        if toward_max { t } else { -t }
+    }
+
     /// Check every field for physical sense; the message is one line and names the field
     /// ("plant: valve.p_min_bar must be finite, got NaN"). A plant that passes cannot make
     /// [`Plant::new`] or [`Plant::step`] panic, hang or allocate, and keeps its state finite
@@ -647,15 +691,18 @@ pub struct JointState {
     pub pb_bar: f64,
 }
 
+/// One muscle's Prandtl–Ishlinskii operator state (what [`Plant`] runs on each pressure),
+/// public so that a feed-forward can mirror the model and invert it.
 #[derive(Clone, Copy, Debug, Default)]
-struct Hysteresis {
+pub struct Hysteresis {
     plays: [f64; PLAYS],
     /// The pressure of the last call (bar), for the rate.
     last_bar: f64,
 }
 
 impl Hysteresis {
-    fn new(p: f64) -> Self {
+    /// The operator at rest at pressure `p` (bar).
+    pub fn new(p: f64) -> Self {
         Self {
             plays: [p; PLAYS],
             last_bar: p,
@@ -663,7 +710,7 @@ impl Hysteresis {
     }
 
     /// The effective pressure for pressure `p` (bar), `dt_s` after the last call.
-    fn apply(&mut self, hp: &HysteresisParams, p: f64, dt_s: f64) -> f64 {
+    pub fn apply(&mut self, hp: &HysteresisParams, p: f64, dt_s: f64) -> f64 {
         let scale = 1.0 + hp.rate_gain_s_per_bar * ((p - self.last_bar) / dt_s).abs();
         self.last_bar = p;
         let (up, down) = (scale * (1.0 + hp.asymmetry), scale * (1.0 - hp.asymmetry));
@@ -895,29 +942,10 @@ impl Plant {
 
     /// Net torque of joint `j`'s muscle pair (N·m) at effective pressures `pa`, `pb` (bar),
     /// given (sin θ, cos θ).
-    fn muscle_torque(&self, j: usize, (sin, cos): (f64, f64), pa: f64, pb: f64, creep: f64) -> f64 {
-        let m = &self.p.muscle;
-        let jp = &self.p.joints[j];
+    #[inline]
+    fn muscle_torque(&self, j: usize, sc: (f64, f64), pa: f64, pb: f64, creep: f64) -> f64 {
         let (th, om) = (self.theta[j], self.omega[j]);
-        // Selects on the pulley flag rather than branches, so that the sine and cosine of a
-        // hinge stay one sincos call; r·1 = r exactly, so the values are those of the branches.
-        let (x, c) = if jp.pulley { (th, 1.0) } else { (sin, cos) };
-        let (s, ds) = (jp.r_m * x, jp.r_m * c * om);
-        let x0 = m.x0_mm * 1e-3;
-        let force = |p: f64, x: f64, xd: f64| {
-            let k = (m.k0_n_per_mm + m.k1_n_per_mm_bar * p) * 1e3; // N/m
-            let ratio = if xd > 0.0 {
-                m.b_contract_ratio_s
-            } else {
-                m.b_contract_ratio_s * m.b_relax_factor
-            };
-            let f = (m.f0_n + m.f1_n_per_bar * p) * creep - ratio * k * xd - k * x;
-            f.max(0.0) // a muscle only pulls
-        };
-        let fa = force(pa, x0 + s, ds);
-        let fb = force(pb, x0 - s, -ds);
-        let arm = jp.r_m * c;
-        (fa - fb) * arm
+        pair_torque(&self.p.muscle, &self.p.joints[j], sc, th, om, pa, pb, creep)
     }
 
     fn sample_imu(&mut self) {
@@ -943,6 +971,41 @@ impl Plant {
             );
         }
     }
+}
+
+/// Net torque (N·m) of one joint's muscle pair (eqs 2-7) at θ (rad, with its sine and cosine),
+/// θ̇ (rad/s), effective pressures `pa`, `pb` (bar) and the creep factor on F(P).
+#[allow(clippy::too_many_arguments)]
+#[inline]
+fn pair_torque(
+    m: &MuscleParams,
+    jp: &JointParams,
+    (sin, cos): (f64, f64),
+    th: f64,
+    om: f64,
+    pa: f64,
+    pb: f64,
+    creep: f64,
+) -> f64 {
+    // Selects on the pulley flag rather than branches, so that the sine and cosine of a
+    // hinge stay one sincos call; r·1 = r exactly, so the values are those of the branches.
+    let (x, c) = if jp.pulley { (th, 1.0) } else { (sin, cos) };
+    let (s, ds) = (jp.r_m * x, jp.r_m * c * om);
+    let x0 = m.x0_mm * 1e-3;
+    let force = |p: f64, x: f64, xd: f64| {
+        let k = (m.k0_n_per_mm + m.k1_n_per_mm_bar * p) * 1e3; // N/m
+        let ratio = if xd > 0.0 {
+            m.b_contract_ratio_s
+        } else {
+            m.b_contract_ratio_s * m.b_relax_factor
+        };
+        let f = (m.f0_n + m.f1_n_per_bar * p) * creep - ratio * k * xd - k * x;
+        f.max(0.0) // a muscle only pulls
+    };
+    let fa = force(pa, x0 + s, ds);
+    let fb = force(pb, x0 - s, -ds);
+    let arm = jp.r_m * c;
+    (fa - fb) * arm
 }
 
 #[inline]

@@ -1,0 +1,216 @@
+//! Robot-run assessments on the simulated robot (nominal plant) with each patient preset:
+//! measured against truths computed from the models (docs/assessments.md defines them).
+
+#![allow(clippy::needless_range_loop)]
+
+use carpal_control::Bounds;
+use carpal_control::assessment::{
+    AssessmentConfig, AssessmentKind, AssessmentResult, Limit, Program, ProgramStep, Stage,
+};
+use carpal_control::controllers::{ControllerKind, Gains};
+use carpal_control::joint::{Command, Controller, JOINTS, LoopSetup};
+use carpal_control::patient::{Patient, PatientParams, PatientPreset, VoluntaryMode};
+use carpal_control::plant::{Plant, PlantParams};
+use carpal_control::sim::SimConfig;
+use carpal_control::trajectory::Trajectory;
+
+const HARDWARE: [[f64; 2]; 3] = [[-60.0, 60.0], [-40.0, 40.0], [-80.0, 80.0]];
+const SPEED_LIMIT: [f64; 3] = [200.0; 3];
+
+fn setup() -> LoopSetup {
+    SimConfig::new(
+        PlantParams::nominal(),
+        Trajectory::Group1,
+        1.0,
+        0,
+        Bounds::PAPER,
+    )
+    .loop_setup()
+}
+
+fn gains() -> Gains {
+    Gains::default_for(ControllerKind::DlfnnNtsmc)
+}
+
+/// The patient as a passive assessment wants them: relaxed.
+fn relaxed(p: PatientPreset) -> PatientParams {
+    let mut pp = p.params();
+    pp.voluntary.mode = VoluntaryMode::Off;
+    pp
+}
+
+/// Estimated and true torque (N·m) of the measured joint over the measuring periods.
+#[derive(Default)]
+struct Record {
+    estimate_nm: Vec<f64>,
+    truth_nm: Vec<f64>,
+    max_abs_theta_deg: [f64; JOINTS],
+}
+
+/// Run `prog` on the nominal plant with `patient`: the loop the control thread runs.
+fn drive(prog: &mut Program, patient: PatientParams, seed: u64) -> (AssessmentResult, Record) {
+    let plant_params = PlantParams::nominal().without_builtin_patient();
+    let mut plant = Plant::new(plant_params, seed);
+    let mut pat = Patient::new(patient, plant_params.dt_s, seed ^ 0x5a5a);
+    let mut ctl = gains().build(setup());
+    let mut last = Command::default();
+    let mut rec = Record::default();
+    let dt = plant_params.dt_s;
+    let n = (prog.duration_bound_s() / dt).ceil() as usize + 1;
+    for k in 0..n {
+        let t = k as f64 * dt;
+        let y = plant.measure();
+        let (dp, theta_d) = match prog.step(t, &y, &last) {
+            ProgramStep::Track(r) => {
+                last = ctl.step(&y, &r);
+                (last.dp_bar, r.theta_deg)
+            }
+            ProgramStep::Command(dp) => (dp, y.theta_deg),
+            ProgramStep::Done => return (prog.result(), rec),
+        };
+        let truth = plant.theta_deg();
+        let torque = pat.step(t, &truth, &plant.omega_deg_s(), &theta_d);
+        let ph = prog.phase();
+        if std::env::var("TRACE").is_ok()
+            && ph.joint.map(|j| j.index())
+                == std::env::var("TRACE").ok().and_then(|v| v.parse().ok())
+            && k % 20 == 0
+        {
+            let j = ph.joint.unwrap().index();
+            println!(
+                "T {t:.2} {:?} d{:?} th {:.2} thd {:.2} est {:.3} true {:.3} u {:.2} dhat {:.1}",
+                ph.stage,
+                ph.direction,
+                y.theta_deg[j],
+                theta_d[j],
+                prog.torque_nm()[j],
+                torque.total_nm()[j],
+                dp[j],
+                last.d_hat_deg_s2[j]
+            );
+        }
+        if ph.stage == Stage::Measuring {
+            let j = ph.joint.unwrap().index();
+            rec.estimate_nm.push(prog.torque_nm()[j]);
+            rec.truth_nm.push(torque.total_nm()[j]);
+        }
+        for j in 0..JOINTS {
+            rec.max_abs_theta_deg[j] = rec.max_abs_theta_deg[j].max(truth[j].abs());
+        }
+        plant.step_with_torque(&dp, &[0.0; JOINTS], &torque.total_nm());
+    }
+    panic!(
+        "the program outlived its duration bound of {} s",
+        prog.duration_bound_s()
+    );
+}
+
+/// The passive-ROM truth of one joint and direction: moving out from `start`, the first angle
+/// where the patient's elastic torque resists by `threshold` (torque), where the robot's
+/// static capacity no longer beats it (robot), or the hardware range less its margin.
+fn passive_truth(
+    preset: PatientPreset,
+    j: usize,
+    dir: usize,
+    start: f64,
+    threshold: f64,
+) -> (f64, Limit) {
+    let jp = preset.params().joints[j];
+    let plant = PlantParams::nominal();
+    let sgn = if dir == 1 { 1.0 } else { -1.0 };
+    let limit = if dir == 1 {
+        HARDWARE[j][1] - 2.0
+    } else {
+        HARDWARE[j][0] + 2.0
+    };
+    let mut th = start;
+    if -sgn * jp.elastic_nm(th) >= threshold {
+        // Past the threshold at the start: the stroke runs back to where it falls below.
+        while -sgn * jp.elastic_nm(th) >= threshold {
+            th -= sgn * 0.01;
+        }
+        return (th, Limit::Torque);
+    }
+    loop {
+        if -sgn * jp.elastic_nm(th) >= threshold {
+            return (th, Limit::Torque);
+        }
+        if plant.torque_capacity_nm(j, th, dir == 1) + sgn * jp.elastic_nm(th) < 0.0 {
+            return (th, Limit::Robot);
+        }
+        if sgn * (th - limit) >= 0.0 {
+            return (th, Limit::Hardware);
+        }
+        th += sgn * 0.01;
+    }
+}
+
+/// The robot's static reach from `start` in direction `dir` against the relaxed patient: the
+/// first angle where its capacity no longer beats the patient's elastic torque.
+fn robot_reach(preset: PatientPreset, j: usize, dir: usize, start: f64) -> f64 {
+    let jp = preset.params().joints[j];
+    let plant = PlantParams::nominal();
+    let sgn = if dir == 1 { 1.0 } else { -1.0 };
+    let mut th = start;
+    while plant.torque_capacity_nm(j, th, dir == 1) + sgn * jp.elastic_nm(th) >= 0.0
+        && th.abs() < 90.0
+    {
+        th += sgn * 0.01;
+    }
+    th
+}
+
+fn passive_program() -> Program {
+    let cfg = AssessmentConfig::new(AssessmentKind::PassiveRom, HARDWARE, SPEED_LIMIT);
+    Program::new(&cfg, &PlantParams::nominal(), &gains(), setup(), [0.0; 3]).unwrap()
+}
+
+/// Where the protocol cannot measure: the parkinsonian 5 Hz tremor on FE biases the
+/// estimator's D̂ by about 0.1 N·m (the strokes run past the threshold and end on a lag), and
+/// on PS (0.3-0.5 N·m on the lightest joint) it drives DLFNN-NTSMC into a ±3 bar limit cycle.
+/// There the program must not claim a torque-limited end.
+fn unmeasurable(preset: PatientPreset, j: usize) -> bool {
+    preset == PatientPreset::Parkinsonian && j != 1
+}
+
+#[test]
+fn passive_rom_is_within_3_deg_of_the_model_truth() {
+    let prog = passive_program();
+    let threshold = 0.2;
+    let mut worst: f64 = 0.0;
+    for seed in 1..=3 {
+        for preset in PatientPreset::ALL {
+            let (res, _) = drive(&mut prog.clone(), relaxed(preset), seed);
+            assert!(res.complete);
+            for j in 0..JOINTS {
+                let r = res.joints[j].as_ref().unwrap();
+                for d in 0..2 {
+                    let got = r.rom_deg[d].unwrap();
+                    let limit = r.limited_by[d].unwrap();
+                    if unmeasurable(preset, j) {
+                        assert_ne!(limit, Limit::Torque, "{preset:?} {j} {d}");
+                        continue;
+                    }
+                    let (truth, why) = passive_truth(preset, j, d, 0.0, threshold);
+                    let err = (got - truth).abs();
+                    worst = worst.max(err);
+                    assert!(
+                        err <= 3.0,
+                        "seed {seed} {} joint {j} dir {d}: {got:.2} against {truth:.2} ({why:?}), {limit:?}",
+                        preset.name()
+                    );
+                    // The label, where the torque and the robot's reach are more than 3° apart.
+                    let reach = robot_reach(preset, j, d, 0.0);
+                    if why == Limit::Torque && (reach - truth).abs() > 3.0 {
+                        assert_eq!(limit, Limit::Torque, "{preset:?} {j} {d}");
+                    }
+                    if why == Limit::Robot && (reach - truth).abs() < 1e-9 {
+                        assert_eq!(limit, Limit::Robot, "{preset:?} {j} {d}");
+                    }
+                    assert!(r.rom_spread_deg[d].unwrap() < 3.0);
+                }
+            }
+        }
+    }
+    println!("passive ROM: worst |measured − truth| {worst:.2} deg");
+}
