@@ -78,6 +78,10 @@ const BINS: usize = 181;
 const TABLES: usize = JOINTS * 2 * MAX_SPEEDS;
 /// The calibration run's noise seed.
 const CALIBRATION_SEED: u64 = 0x00e3_b7e1;
+/// Resistance: how late the torque estimate follows the torque (s), measured on the
+/// simulated robot (docs/assessments.md); each estimate is paired with the angle this long
+/// before it.
+pub const SENSOR_LAG_S: f64 = 0.04;
 /// Low-pass time constant of the live torque estimate (s), as in `torque_sensor`.
 pub const TORQUE_LPF_TAU_S: f64 = crate::torque_sensor::ESTIMATE_LPF_TAU_S;
 
@@ -697,6 +701,12 @@ impl Window {
     fn reference(&self) -> f64 {
         self.sum_reference / self.len.max(1) as f64
     }
+
+    /// θ pushed `k` periods before the last push (k < n; the oldest held if fewer).
+    fn theta_ago(&self, k: usize) -> f64 {
+        let k = k.min(self.len.saturating_sub(1));
+        self.theta[(self.slot + self.n - 1 - k) % self.n]
+    }
 }
 
 /// What a stroke or stretch measured.
@@ -775,6 +785,18 @@ pub struct Program {
     outcomes: Box<[[[[Outcome; MAX_REPEATS]; MAX_SPEEDS]; 2]; JOINTS]>,
     /// The previous period's measured θ: where last period's D̂ belongs.
     prev_theta_deg: PerJoint<f64>,
+    prev_omega_deg_s: PerJoint<f64>,
+    /// The model's valves: the commands written (a ring), their delay (periods), the lag's
+    /// factor and the lagged command per joint (bar).
+    valve_line: Box<[PerJoint<f64>; crate::plant::MAX_DELAY_STEPS]>,
+    valve_delay: usize,
+    valve_lag: f64,
+    valve_u_bar: PerJoint<f64>,
+    periods: usize,
+    /// Resistance: the torque estimate's lag (periods) and the part of each end of the
+    /// stretch left out (deg).
+    sensor_lag: usize,
+    ramp_margin_deg: f64,
     started: bool,
     /// Live T̂ (N·m), low-passed.
     torque_nm: PerJoint<f64>,
@@ -906,6 +928,25 @@ impl Program {
             running: Running::default(),
             outcomes: Box::new([[[[Outcome::default(); MAX_REPEATS]; MAX_SPEEDS]; 2]; JOINTS]),
             prev_theta_deg: start_deg,
+            prev_omega_deg_s: [0.0; JOINTS],
+            valve_line: Box::new([[0.0; JOINTS]; crate::plant::MAX_DELAY_STEPS]),
+            valve_delay: ((model.valve.delay_s / dt_s).round() as usize)
+                .min(crate::plant::MAX_DELAY_STEPS - 1),
+            valve_lag: if model.valve.tau_s > 0.0 {
+                1.0 - (-dt_s / model.valve.tau_s).exp()
+            } else {
+                1.0
+            },
+            valve_u_bar: [0.0; JOINTS],
+            periods: 0,
+            sensor_lag: ((SENSOR_LAG_S / dt_s).round() as usize).min(window_n - 1),
+            ramp_margin_deg: {
+                let fastest = speeds[..n_speeds].iter().copied().fold(0.0, f64::max);
+                match Profile::stroke(0.0, 0.0, 1e3, fastest) {
+                    Profile::Stroke { ramp_s, .. } => fastest * ramp_s / 2.0 + 1.0,
+                    _ => 1.0,
+                }
+            },
             started: false,
             torque_nm: [0.0; JOINTS],
             lpf: 1.0 - (-dt_s / TORQUE_LPF_TAU_S).exp(),
@@ -1070,13 +1111,15 @@ impl Program {
             _ => self.step_passive(t_s, y, last),
         };
         self.prev_theta_deg = y.theta_deg;
+        self.prev_omega_deg_s = y.omega_deg_s;
         out
     }
 
     fn step_passive(&mut self, t_s: f64, y: &Measurement, last: &Command) -> ProgramStep {
+        self.valves(last);
         let task = self.tasks.get(self.task).copied();
         // The torque sensor on the task's joint (what the previous period's D̂ says).
-        let mut raw = 0.0;
+
         if let Some(t) = task {
             let j = t.joint;
             // The table of the direction the stroke moves in.
@@ -1087,12 +1130,21 @@ impl Program {
             };
             let key = Table::key(j, dir, t.speed);
             let th = self.prev_theta_deg[j];
-            let d = last.d_hat_deg_s2[j];
+            // Passive ROM reads D̂; resistance the muscle torque the model gives for the
+            // command through the model's valves (docs/assessments.md, "The torque sensor").
+            let resistance = self.cfg.kind == AssessmentKind::Resistance;
+            let d = if resistance {
+                self.muscle_nm(j)
+            } else {
+                last.d_hat_deg_s2[j]
+            };
             if self.seg == Seg::Measure && self.calibrating {
                 self.table.add(key, th, d);
             }
-            raw = if self.calibrating {
+            let mut raw = if self.calibrating {
                 0.0
+            } else if resistance {
+                -(d - self.table.at(key, th)) - self.coupled_nm(j, last)
             } else {
                 self.inertia_kg_m2[j] * DEG * (d - self.table.at(key, th))
                     - self.coupled_nm(j, last)
@@ -1142,7 +1194,7 @@ impl Program {
                 let r = self.reference(t_s);
                 let finished = match self.cfg.kind {
                     AssessmentKind::PassiveRom => self.measure_stroke(t_s, &t, y, &r),
-                    _ => self.measure_stretch(t_s, &t, y, &r, raw),
+                    _ => self.measure_stretch(t_s, &t, y, &r),
                 };
                 if finished {
                     self.task += 1;
@@ -1152,6 +1204,37 @@ impl Program {
             Seg::Free { .. } | Seg::Done => return ProgramStep::Done,
         }
         ProgramStep::Track(self.reference(t_s))
+    }
+
+    /// Advance the model's valves by the command written last period.
+    fn valves(&mut self, last: &Command) {
+        let n = crate::plant::MAX_DELAY_STEPS;
+        let slot = self.periods % n;
+        self.valve_line[slot] = last.dp_bar.map(|u| if u.is_finite() { u } else { 0.0 });
+        let delayed = if self.periods >= self.valve_delay {
+            self.valve_line[(slot + n - self.valve_delay) % n]
+        } else {
+            [0.0; JOINTS]
+        };
+        for j in 0..JOINTS {
+            self.valve_u_bar[j] += self.valve_lag * (delayed[j] - self.valve_u_bar[j]);
+        }
+        self.periods += 1;
+    }
+
+    /// The model's muscle torque of joint `j` (N·m) at the last measured state and the
+    /// command through the model's valves.
+    fn muscle_nm(&self, j: usize) -> f64 {
+        let m = &self.model;
+        let (p0, u) = (m.joints[j].p0_bar, self.valve_u_bar[j]);
+        let (lo, hi) = (m.valve.p_min_bar, m.valve.p_max_bar);
+        m.muscle_torque_nm(
+            j,
+            self.prev_theta_deg[j],
+            self.prev_omega_deg_s[j],
+            (p0 + u).clamp(lo, hi),
+            (p0 - u).clamp(lo, hi),
+        )
     }
 
     /// The torque the other hinge's muscles put on joint `j` through the FE–AA coupling (N·m),
@@ -1248,22 +1331,19 @@ impl Program {
     }
 
     /// One period of a resistance stretch; true when it has ended.
-    fn measure_stretch(
-        &mut self,
-        t_s: f64,
-        t: &Task,
-        y: &Measurement,
-        r: &Reference,
-        _raw: f64,
-    ) -> bool {
+    fn measure_stretch(&mut self, t_s: f64, t: &Task, y: &Measurement, r: &Reference) -> bool {
         let j = t.joint;
         let sgn = if t.dir == 1 { 1.0 } else { -1.0 };
-        let v = self.speed_of(t);
         let resisting = -sgn * self.torque_nm[j];
-        let th = y.theta_deg[j];
-        let cruise = r.omega_deg_s[j].abs() >= v * (1.0 - 1e-9);
+        // The angle the estimate belongs to: the sensor's lag ago.
+        let th = self.window.theta_ago(self.sensor_lag);
+        let th_now = y.theta_deg[j];
+        // The same interval at every speed, inside every speed's cruise: the elastic torque
+        // then averages alike at every speed and drops out of the slope.
+        let [lo, hi] = self.stretch_deg[j];
+        let inside = th > lo + self.ramp_margin_deg && th < hi - self.ramp_margin_deg;
         let slow_key = Table::key(j, t.dir, 0);
-        if cruise && !self.calibrating {
+        if inside && !self.calibrating {
             let run = &mut self.running;
             run.sum_nm += resisting;
             run.n += 1;
@@ -1286,7 +1366,7 @@ impl Program {
                 }
             }
         }
-        let lag = sgn * (r.theta_deg[j] - th);
+        let lag = sgn * (r.theta_deg[j] - th_now);
         let abandoned = lag > STRETCH_ABORT_LAG_DEG;
         let arrived = t_s >= self.profile[j].end_s() + 0.2;
         if !(abandoned || arrived) {

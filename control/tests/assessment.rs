@@ -214,3 +214,87 @@ fn passive_rom_is_within_3_deg_of_the_model_truth() {
     }
     println!("passive ROM: worst |measured − truth| {worst:.2} deg");
 }
+
+/// The passive range the model gives at the default threshold, per joint (what a passive-ROM
+/// result would hand the resistance assessment).
+fn truth_range(preset: PatientPreset) -> [[f64; 2]; 3] {
+    std::array::from_fn(|j| [0, 1].map(|d| passive_truth(preset, j, d, 0.0, 0.2).0))
+}
+
+fn resistance_program(preset: PatientPreset, joints: [bool; 3]) -> Program {
+    let mut cfg = AssessmentConfig::new(AssessmentKind::Resistance, HARDWARE, SPEED_LIMIT);
+    cfg.joints = joints;
+    let mut pr = truth_range(preset);
+    // A range that does not contain the start (the spastic FE extension end is behind it)
+    // is widened to the start and a degree beyond, as a therapist would.
+    for r in &mut pr {
+        r[0] = r[0].min(-1.0);
+        r[1] = r[1].max(1.0);
+    }
+    cfg.passive_range_deg = Some(pr);
+    Program::new(&cfg, &PlantParams::nominal(), &gains(), setup(), [0.0; 3]).unwrap()
+}
+
+/// RMS of the estimate's error and of the truth over a record (N·m).
+fn rms(rec: &Record) -> (f64, f64) {
+    let n = rec.truth_nm.len().max(1) as f64;
+    let e: f64 = rec
+        .estimate_nm
+        .iter()
+        .zip(&rec.truth_nm)
+        .map(|(a, b)| (a - b).powi(2))
+        .sum();
+    let t: f64 = rec.truth_nm.iter().map(|b| b * b).sum();
+    ((e / n).sqrt(), (t / n).sqrt())
+}
+
+#[test]
+fn spasticity_index_orders_the_presets_and_the_torque_estimate_follows_the_truth() {
+    let order = [
+        PatientPreset::Healthy,
+        PatientPreset::StrokeMild,
+        PatientPreset::StrokeSpastic,
+    ];
+    let progs: Vec<Program> = order
+        .iter()
+        .map(|&p| resistance_program(p, [true, false, false]))
+        .collect();
+    for seed in 1..=3 {
+        let mut index = Vec::new();
+        for (k, &preset) in order.iter().enumerate() {
+            let (res, rec) = drive(&mut progs[k].clone(), relaxed(preset), seed);
+            assert!(res.complete);
+            let r = res.joints[0].as_ref().unwrap();
+            // Toward max (extension) stretches the spastic flexors.
+            let si = r.spasticity_index_nm_per_deg_s[1].unwrap();
+            let (err, truth) = rms(&rec);
+            println!(
+                "seed {seed} {}: index {si:.5} N·m/(deg/s), T̂ RMS error {err:.3} of {truth:.3} N·m ({:.0} %), catch {:?}",
+                preset.name(),
+                100.0 * err / truth,
+                r.catch_angle_deg
+            );
+            // The estimate over the stretches: within 25 % RMS of the true torque (measured
+            // 15-22 %, docs/assessments.md).
+            assert!(
+                err <= 0.25 * truth,
+                "{preset:?} seed {seed}: {err} of {truth}"
+            );
+            for s in &r.resistance {
+                assert_eq!(s.stretches, [3, 3], "{preset:?}: {s:?}");
+            }
+            index.push(si);
+            // The spastic wrist catches on extension; the others do not.
+            assert_eq!(
+                r.catch_angle_deg[1].is_some(),
+                preset == PatientPreset::StrokeSpastic,
+                "{preset:?} seed {seed}: {:?}",
+                r.catch_angle_deg
+            );
+        }
+        assert!(
+            index[0] < index[1] && index[1] < index[2],
+            "seed {seed}: {index:?}"
+        );
+    }
+}
