@@ -401,7 +401,7 @@ impl PlantParams {
 
     /// The largest static torque (N·m) joint `j` can apply at θ (deg) toward +θ (`toward_max`)
     /// or −θ, signed: the muscle torque at the saturated command ΔP = ±dp_max (both muscles in
-    /// the valve range), less gravity. Negative where even full pressure cannot hold the joint
+    /// the valve range) with the hysteresis a held command leaves, less gravity. Negative where even full pressure cannot hold the joint
     /// there unaided; the static equilibrium of a stalled stroke is where it meets the
     /// patient's torque.
     pub fn torque_capacity_nm(&self, j: usize, theta_deg: f64, toward_max: bool) -> f64 {
@@ -412,7 +412,20 @@ impl PlantParams {
             self.valve.p_max_bar,
         );
         let du = if toward_max { 1.0 } else { -1.0 } * lim.dp_max_bar[j];
-        let t = self.muscle_torque_nm(j, theta_deg, 0.0, p0 + du, p0 - du)
+        // Held there after the approach, the rising muscle's effective pressure lags by
+        // Σγi·ri·(1 + a) and the falling one's by Σγi·ri·(1 − a) (the plays at their edges).
+        let (rise, fall) = self.hysteresis.map_or((0.0, 0.0), |h| {
+            let sum: f64 = (0..PLAYS)
+                .map(|i| h.play_weights[i] * h.play_half_width_bar[i])
+                .sum();
+            (sum * (1.0 + h.asymmetry), sum * (1.0 - h.asymmetry))
+        });
+        let (pa, pb) = if toward_max {
+            (p0 + du - rise, p0 - du + fall)
+        } else {
+            (p0 + du + fall, p0 - du - rise)
+        };
+        let t = self.muscle_torque_nm(j, theta_deg, 0.0, pa, pb)
             - self.joints[j].mgl_nm * (theta_deg * DEG).sin();
         if toward_max { t } else { -t }
     }

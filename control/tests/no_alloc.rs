@@ -69,3 +69,50 @@ fn patient_steps_do_not_allocate() {
         }
     }
 }
+
+#[test]
+fn assessment_program_steps_do_not_allocate() {
+    use carpal_control::assessment::{AssessmentConfig, AssessmentKind, Program, ProgramStep};
+    use carpal_control::joint::Command;
+    let hardware = [[-60.0, 60.0], [-40.0, 40.0], [-80.0, 80.0]];
+    let cfg = SimConfig::new(
+        PlantParams::nominal(),
+        Trajectory::Group1,
+        1.0,
+        0,
+        Bounds::PAPER,
+    );
+    let gains = Gains::default_for(ControllerKind::DlfnnNtsmc);
+    for kind in [
+        AssessmentKind::PassiveRom,
+        AssessmentKind::ActiveRom,
+        AssessmentKind::Resistance,
+    ] {
+        let mut a = AssessmentConfig::new(kind, hardware, [200.0; 3]);
+        a.passive_range_deg = Some([[-15.0, 15.0]; 3]);
+        a.repeats = 1;
+        let mut prog = Program::new(&a, &cfg.plant, &gains, cfg.loop_setup(), [0.0; 3]).unwrap();
+        let mut c = gains.build(cfg.loop_setup());
+        let mut plant = Plant::new(cfg.plant, 3);
+        let mut last = Command::default();
+        let mut periods = 0;
+        let (_, n) = allocations_during(|| {
+            for k in 0..200_000 {
+                let y = plant.measure();
+                let dp = match prog.step(k as f64 * 1e-3, &y, &last) {
+                    ProgramStep::Track(r) => {
+                        last = c.step(&y, &r);
+                        last.dp_bar
+                    }
+                    ProgramStep::Command(dp) => dp,
+                    ProgramStep::Done => break,
+                };
+                std::hint::black_box(prog.phase());
+                plant.step(&dp, &[0.0; 3]);
+                periods += 1;
+            }
+        });
+        assert_eq!(n, 0, "{kind:?} allocated {n} times in {periods} periods");
+        assert!(periods > 5000, "{kind:?}: {periods} periods");
+    }
+}
