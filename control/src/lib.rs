@@ -28,6 +28,8 @@
 //! - [`tune`]: the fair tuning procedure: one search, one budget, for every controller.
 //! - [`assessment`]: robot-run patient assessments (passive and active range of motion,
 //!   resistance to passive movement) as allocation-free programs for the control thread.
+//! - [`outcomes`]: clinical outcomes of a session from its recorded traces: ROM reached,
+//!   repetitions, resistance, smoothness (SPARC), active time.
 //!
 //! Units: every public quantity names its unit (`theta_deg`, `dp_bar`, `t_s`). The plant works
 //! in SI internally and converts at its boundary.
@@ -46,6 +48,7 @@ pub mod joint;
 pub mod lanes;
 pub mod metrics;
 pub mod ntsmc;
+pub mod outcomes;
 pub mod patient;
 pub mod plant;
 pub mod population;
