@@ -175,6 +175,12 @@ fn passive_rom_is_within_3_deg_of_the_model_truth() {
                     }
                     let (truth, why) = passive_truth(preset, j, d, 0.0, threshold);
                     let err = (got - truth).abs();
+                    if seed == 1 {
+                        println!(
+                            "passive {} j{j} d{d}: {got:.1} {limit:?} | truth {truth:.1} {why:?}",
+                            preset.name()
+                        );
+                    }
                     worst = worst.max(err);
                     assert!(
                         err <= 3.0,
@@ -323,6 +329,12 @@ fn active_rom_is_within_3_deg_of_what_the_patient_can_reach() {
                 for d in 0..2 {
                     let (got, truth) = (r.rom_deg[d].unwrap(), active_truth(preset, j, d));
                     let err = (got - truth).abs();
+                    if seed == 1 {
+                        println!(
+                            "active {} j{j} d{d}: {got:.1} | truth {truth:.1}",
+                            preset.name()
+                        );
+                    }
                     // Not measurable here: the stroke-spastic PS push (0.06 N·m) is below
                     // what the feed-forward leaves of the robot's own torque (measured
                     // −15° against −32° toward pronation), and the parkinsonian PS tremor
