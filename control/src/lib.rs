@@ -26,6 +26,10 @@
 //! - [`torque_sensor`]: the disturbance estimators read as a patient-torque sensor, scored
 //!   against the simulated patient's true torque.
 //! - [`tune`]: the fair tuning procedure: one search, one budget, for every controller.
+//! - [`assessment`]: robot-run patient assessments (passive and active range of motion,
+//!   resistance to passive movement) as allocation-free programs for the control thread.
+//! - [`outcomes`]: clinical outcomes of a session from its recorded traces: ROM reached,
+//!   repetitions, resistance, smoothness (SPARC), active time.
 //!
 //! Units: every public quantity names its unit (`theta_deg`, `dp_bar`, `t_s`). The plant works
 //! in SI internally and converts at its boundary.
@@ -33,6 +37,7 @@
 // Per-joint numerics index several parallel arrays by joint; indexed loops say that best.
 #![allow(clippy::needless_range_loop)]
 
+pub mod assessment;
 pub mod baseline;
 pub mod constraint;
 pub mod controllers;
@@ -43,6 +48,7 @@ pub mod joint;
 pub mod lanes;
 pub mod metrics;
 pub mod ntsmc;
+pub mod outcomes;
 pub mod patient;
 pub mod plant;
 pub mod population;
