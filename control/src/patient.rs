@@ -854,6 +854,17 @@ impl Patient {
         self.strength
     }
 
+    /// What the patient tries to do from now on (a therapist's instruction: relax, move as far
+    /// as you can, follow the robot). `Off` also drops the current push at once: the model has
+    /// no reaction time for letting go, and a push held on a vented robot (nothing but the
+    /// patient's own damping against it) would fling the wrist.
+    pub fn set_voluntary_mode(&mut self, mode: VoluntaryMode) {
+        self.p.voluntary.mode = mode;
+        if mode == VoluntaryMode::Off {
+            self.voluntary_nm = [0.0; JOINTS];
+        }
+    }
+
     /// One sampling period: the patient's torques on each joint (N·m, positive in the +θ
     /// direction) given the true joint state and the reference the robot is following.
     ///

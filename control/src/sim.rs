@@ -227,7 +227,7 @@ pub struct Period {
 }
 
 /// Mixed into the run's seed for the patient's noise.
-const PATIENT_SEED_SALT: u64 = 0x7061_7469_656e_7421;
+pub const PATIENT_SEED_SALT: u64 = 0x7061_7469_656e_7421;
 
 /// Run the loop for the experiment's length and hand every period to `record`.
 pub fn drive(cfg: &SimConfig, controller: &mut impl Controller, mut record: impl FnMut(&Period)) {

@@ -13,6 +13,7 @@ use crate::rt::supervisor::{DEFAULT_LATE_MAX_PER_WINDOW, SupervisorLimits, Timin
 use crate::session::{Robot, recorder};
 use crate::store::Store;
 use crate::store::audit_queue::{self, AuditQueue};
+use carpal_control::patient::PatientPreset;
 use carpal_control::plant::PlantParams;
 use carpal_control::trajectory::Disturbance;
 use std::io::Write;
@@ -38,6 +39,12 @@ pub struct ServeArgs {
     /// The robot: `sim` (the simulated robot) or `serial:PATH`.
     #[arg(long, env = "CARPAL_DEVICE", default_value = "sim")]
     pub device: String,
+    /// The patient in the simulated robot's handle: a preset of `carpal patient` (`healthy`,
+    /// `stroke-mild`, `stroke-spastic`, `parkinsonian`) or `none` (the robot's built-in
+    /// passive wrist only). Only `--device sim` has one.
+    #[arg(long, env = "CARPAL_SIM_PATIENT", default_value = "healthy",
+          value_parser = sim_patient_names())]
+    pub sim_patient: String,
     /// `wall` (1 kHz on the wall clock) or `virtual` (the simulated robot without sleeping).
     #[arg(long, env = "CARPAL_CLOCK", default_value = "wall", value_parser = ["wall", "virtual"])]
     pub clock: String,
@@ -68,12 +75,20 @@ pub struct ServeArgs {
     pub late_periods_max: u32,
 }
 
+/// What `--sim-patient` takes.
+fn sim_patient_names() -> clap::builder::PossibleValuesParser {
+    let mut names = vec!["none"];
+    names.extend(PatientPreset::ALL.iter().map(|p| p.name()));
+    clap::builder::PossibleValuesParser::new(names)
+}
+
 fn open_device(args: &ServeArgs) -> Result<Box<dyn Device>, String> {
     match args.device.as_str() {
-        "sim" => Ok(Box::new(SimDevice::new(
+        "sim" => Ok(Box::new(SimDevice::with_patient(
             PlantParams::nominal(),
             SIM_SEED,
             Disturbance::None,
+            PatientPreset::parse(&args.sim_patient).map(PatientPreset::params),
         ))),
         s if s.starts_with("serial:") => {
             if args.clock == "virtual" {

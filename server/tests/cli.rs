@@ -356,6 +356,28 @@ fn serve_refuses_a_lateness_limit_outside_1_to_500() {
     }
 }
 
+#[test]
+fn serve_refuses_an_unknown_simulated_patient_and_names_the_presets() {
+    let out = carpal(&[
+        "serve",
+        "--sim-patient",
+        "stroke",
+        "--db",
+        "/nonexistent/c.db",
+    ]);
+    assert_clear_error(&out, "stroke");
+    let err = String::from_utf8_lossy(&out.stderr);
+    for name in [
+        "none",
+        "healthy",
+        "stroke-mild",
+        "stroke-spastic",
+        "parkinsonian",
+    ] {
+        assert!(err.contains(name), "{err}");
+    }
+}
+
 /// `carpal tune --controller pid --budget 5`, then `extra`.
 fn tune_pid(extra: &[&str]) -> Output {
     carpal(&[&["tune", "--controller", "pid", "--budget", "5"][..], extra].concat())

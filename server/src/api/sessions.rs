@@ -337,6 +337,7 @@ pub async fn start(
             range.theta_v_max_deg_s.to_array(),
         ),
         disturbance: plan::disturbance(&trajectory),
+        task: crate::device::PatientTask::Exercise,
     });
     let metrics = plan::metrics_config(&s.bounds, s.duration_s, &trajectory);
     // Storage: no motion the database cannot record.

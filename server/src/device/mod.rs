@@ -87,6 +87,18 @@ pub struct LinkCounters {
     pub reconnects: u64,
 }
 
+/// What the patient is asked to do while the robot is armed (a simulated patient acts on it;
+/// whenever the robot is vented, the simulated patient relaxes).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum PatientTask {
+    /// An exercise: the patient does what their preset does (a cooperative one follows θd).
+    Exercise,
+    /// Relax: no voluntary torque (passive range and resistance assessments).
+    Relaxed,
+    /// Move as far as you can, each way in turn (the active range assessment).
+    ReachLimits,
+}
+
 /// A robot the control thread can drive.
 pub trait Device: Send {
     /// The latest measurement.
@@ -100,6 +112,12 @@ pub trait Device: Send {
     /// The external disturbance d_L (bar) for the coming session, from its start. Only a
     /// simulated robot can apply one; real robots ignore it.
     fn set_disturbance(&mut self, _d: carpal_control::trajectory::Disturbance) {}
+    /// What a simulated patient is asked to do in the coming session or assessment, from its
+    /// start; real robots ignore it (the therapist tells the patient).
+    fn set_patient_task(&mut self, _task: PatientTask) {}
+    /// θd of the coming period, in a session: a simulated patient sees what the robot is
+    /// asked to do (a cooperative one follows it). Real robots ignore it.
+    fn observe_reference(&mut self, _theta_d_deg: &PerJoint<f64>) {}
     /// The link's counters (no allocation; cheap enough to call once a second).
     fn counters(&self) -> LinkCounters {
         LinkCounters::default()

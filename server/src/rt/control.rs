@@ -13,7 +13,7 @@ use super::approach::Approach;
 use super::clock::{make_realtime, now_ns, wait_until};
 use super::histogram::Histogram;
 use super::supervisor::{Fault, Supervisor, SupervisorLimits, TimingLimits};
-use crate::device::Device;
+use crate::device::{Device, PatientTask};
 use crate::model::LoopTiming;
 use carpal_control::controllers::AnyController;
 use carpal_control::trajectory::{Disturbance, Trajectory};
@@ -51,6 +51,8 @@ pub struct Run {
     pub limits: SupervisorLimits,
     /// The external disturbance a simulated robot applies (real robots ignore it).
     pub disturbance: Disturbance,
+    /// What the patient is asked to do (a simulated patient does it).
+    pub task: PatientTask,
 }
 
 /// Commands to the control thread.
@@ -590,6 +592,8 @@ impl ControlThread {
     }
 
     fn start(&mut self, run: Box<Run>) {
+        // Before the arm, which sets the patient to it.
+        self.device.set_patient_task(run.task);
         let reason = if self.run.is_some() {
             Some("a session is already running")
         } else if self.supervisor.tripped().is_some() {
@@ -666,6 +670,7 @@ impl ControlThread {
         if let Err(f) = self.supervisor.check_command(&c) {
             return self.fault(f);
         }
+        self.device.observe_reference(&r.theta_deg);
         if let Err(e) = self.device.write(&c.dp_bar) {
             return self.fault(Fault::Device(e));
         }
@@ -829,6 +834,7 @@ mod tests {
             periods: (seconds * 1000.0) as u64,
             limits,
             disturbance: Disturbance::None,
+            task: PatientTask::Exercise,
         })
     }
 

@@ -344,6 +344,7 @@ mod tests {
             periods: 1000,
             limits: SupervisorLimits::symmetric([40.0; 3], [100.0; 3]),
             disturbance: Disturbance::None,
+            task: crate::device::PatientTask::Exercise,
         });
         // Paused time: the 5 s wait for the answer elapses at once.
         let why = robot.start(run, sim.metrics_config()).await.unwrap_err();
