@@ -529,8 +529,9 @@ pub struct JointResult {
     /// Resistance: the angle where the fastest stretch's excess resistance over the slowest
     /// peaked, when it then released (a catch), mean of the repeats that showed one (deg).
     pub catch_angle_deg: [Option<f64>; 2],
-    /// The suggested exercise range [min + margin, max − margin] (deg); null when not
-    /// measured or narrower than nothing.
+    /// The suggested exercise range [min + margin, max − margin] (deg), each end moved in by
+    /// at most as far as the start posture (the range always holds where the wrist rests);
+    /// null when not measured or empty.
     pub suggested_range_deg: Option<[f64; 2]>,
 }
 
@@ -754,6 +755,10 @@ enum Seg {
     Free {
         until_s: f64,
     },
+    /// Active ROM, after the patient's time: back to the start under the controller, so the
+    /// robot never vents a wrist the patient left at an end of its range (it would swing back
+    /// faster than the idle supervisor allows).
+    Back,
     Done,
 }
 
@@ -1003,7 +1008,8 @@ impl Program {
         // The first move, from anywhere in ±90°, and its hold.
         let settle = (1.875 * 180.0 / m).max(0.5) + FIRST_HOLD_S;
         match self.cfg.kind {
-            AssessmentKind::ActiveRom => settle + self.cfg.active_duration_s,
+            // The move back from anywhere in ±90°.
+            AssessmentKind::ActiveRom => 2.0 * settle + self.cfg.active_duration_s,
             _ => {
                 let mut total = settle;
                 for t in &self.tasks {
@@ -1046,6 +1052,7 @@ impl Program {
             Seg::Hold { .. } => Stage::Holding,
             Seg::Measure => Stage::Measuring,
             Seg::Free { .. } => Stage::Free,
+            Seg::Back => Stage::Returning,
             Seg::Done => Stage::Done,
         };
         Phase {
@@ -1201,7 +1208,7 @@ impl Program {
                     self.position(t_s, y);
                 }
             }
-            Seg::Free { .. } | Seg::Done => return ProgramStep::Done,
+            Seg::Free { .. } | Seg::Back | Seg::Done => return ProgramStep::Done,
         }
         ProgramStep::Track(self.reference(t_s))
     }
@@ -1422,10 +1429,25 @@ impl Program {
                 }
                 ProgramStep::Track(self.reference(t_s))
             }
-            Seg::Free { until_s } => {
-                if t_s >= until_s {
+            Seg::Back => {
+                if (0..JOINTS).all(|j| t_s >= self.profile[j].end_s()) {
                     self.seg = Seg::Done;
                     return ProgramStep::Done;
+                }
+                ProgramStep::Track(self.reference(t_s))
+            }
+            Seg::Free { until_s } => {
+                if t_s >= until_s {
+                    self.profile = std::array::from_fn(|j| {
+                        Profile::min_jerk(
+                            t_s,
+                            y.theta_deg[j],
+                            self.start_deg[j],
+                            self.move_speed(j),
+                        )
+                    });
+                    self.seg = Seg::Back;
+                    return ProgramStep::Track(self.reference(t_s));
                 }
                 let mut dp = [0.0; JOINTS];
                 for j in 0..JOINTS {
@@ -1528,14 +1550,22 @@ impl Program {
             AssessmentKind::Resistance => RangeBasis::ConfiguredPassiveRange,
         };
         let margin = self.cfg.margin_deg;
-        let suggest = |r: [Option<f64>; 2]| match r {
-            [Some(lo), Some(hi)] if hi - margin > lo + margin => Some([lo + margin, hi - margin]),
-            _ => None,
-        };
         let joints = std::array::from_fn(|j| {
             if !self.cfg.joints[j] {
                 return None;
             }
+            // Each end moves in by the margin, but never past the start: the wrist rests there,
+            // and a range that does not hold it could not be given a session (a start is
+            // refused with the wrist outside its range). A stiff wrist measured over a few
+            // degrees keeps its rest posture as one end.
+            let start = self.start_deg[j];
+            let suggest = |r: [Option<f64>; 2]| match r {
+                [Some(lo), Some(hi)] => {
+                    let (a, b) = ((lo + margin).min(start), (hi - margin).max(start));
+                    (b > a).then_some([a, b])
+                }
+                _ => None,
+            };
             let mut jr = JointResult {
                 rom_deg: [None; 2],
                 rom_spread_deg: [None; 2],
@@ -1690,4 +1720,87 @@ fn calibrate(
         "assessment: the calibration run did not end within its bound of {} s",
         p.duration_bound_s
     ))
+}
+
+/// The models' own answers to the assessments, computed from the patient and plant models (not
+/// from a run): what the tests hold the programs to (docs/assessments.md, "Ground truths").
+pub mod truth {
+    use super::{HARDWARE_MARGIN_DEG, Limit};
+    use crate::patient::PatientParams;
+    use crate::plant::PlantParams;
+
+    /// The passive-ROM truth of joint `j` toward `dir` (0 min, 1 max) from `start_deg`: the
+    /// first angle where the patient's elastic torque resists by `threshold_nm` (torque), where
+    /// the robot's static capacity no longer beats it (robot), or the hardware range less its
+    /// margin. Past the threshold at the start, the angle where it falls below, back from the
+    /// start.
+    pub fn passive_deg(
+        patient: &PatientParams,
+        plant: &PlantParams,
+        hardware_deg: [f64; 2],
+        j: usize,
+        dir: usize,
+        start_deg: f64,
+        threshold_nm: f64,
+    ) -> (f64, Limit) {
+        let jp = patient.joints[j];
+        let sgn = if dir == 1 { 1.0 } else { -1.0 };
+        let limit = if dir == 1 {
+            hardware_deg[1] - HARDWARE_MARGIN_DEG
+        } else {
+            hardware_deg[0] + HARDWARE_MARGIN_DEG
+        };
+        let mut th = start_deg;
+        if -sgn * jp.elastic_nm(th) >= threshold_nm {
+            while -sgn * jp.elastic_nm(th) >= threshold_nm {
+                th -= sgn * 0.01;
+            }
+            return (th, Limit::Torque);
+        }
+        loop {
+            if -sgn * jp.elastic_nm(th) >= threshold_nm {
+                return (th, Limit::Torque);
+            }
+            if plant.torque_capacity_nm(j, th, dir == 1) + sgn * jp.elastic_nm(th) < 0.0 {
+                return (th, Limit::Robot);
+            }
+            if sgn * (th - limit) >= 0.0 {
+                return (th, Limit::Hardware);
+            }
+            th += sgn * 0.01;
+        }
+    }
+
+    /// The active-ROM truth of joint `j` toward `dir` from `start_deg`: toward the active limit
+    /// `a`, the first angle where the patient's push S·sat((a − θ)/e) no longer beats what the
+    /// robot cannot cancel of its own stiffness and gravity (its capacity, where negative), or
+    /// the program's brake zone (`brake_margin_deg` inside the hardware range).
+    pub fn active_deg(
+        patient: &PatientParams,
+        plant: &PlantParams,
+        hardware_deg: [f64; 2],
+        brake_margin_deg: f64,
+        j: usize,
+        dir: usize,
+        start_deg: f64,
+    ) -> f64 {
+        let (jp, v) = (patient.joints[j], patient.voluntary);
+        let sgn = if dir == 1 { 1.0 } else { -1.0 };
+        let a = jp.active_range_deg[dir];
+        let brake = if dir == 1 {
+            hardware_deg[1] - brake_margin_deg
+        } else {
+            hardware_deg[0] + brake_margin_deg
+        };
+        let mut th = start_deg;
+        loop {
+            let push =
+                v.strength_nm[j] * (sgn * (a - th) / v.full_effort_error_deg).clamp(-1.0, 1.0);
+            let robot = plant.torque_capacity_nm(j, th, dir == 1).min(0.0);
+            if push + robot <= 0.0 || sgn * (th - brake) >= 0.0 {
+                return th;
+            }
+            th += sgn * 0.01;
+        }
+    }
 }

@@ -87,9 +87,7 @@ fn drive(prog: &mut Program, patient: PatientParams, seed: u64) -> (AssessmentRe
     );
 }
 
-/// The passive-ROM truth of one joint and direction: moving out from `start`, the first angle
-/// where the patient's elastic torque resists by `threshold` (torque), where the robot's
-/// static capacity no longer beats it (robot), or the hardware range less its margin.
+/// The passive-ROM truth (`assessment::truth::passive_deg`) on the nominal robot.
 fn passive_truth(
     preset: PatientPreset,
     j: usize,
@@ -97,34 +95,15 @@ fn passive_truth(
     start: f64,
     threshold: f64,
 ) -> (f64, Limit) {
-    let jp = preset.params().joints[j];
-    let plant = PlantParams::nominal();
-    let sgn = if dir == 1 { 1.0 } else { -1.0 };
-    let limit = if dir == 1 {
-        HARDWARE[j][1] - 2.0
-    } else {
-        HARDWARE[j][0] + 2.0
-    };
-    let mut th = start;
-    if -sgn * jp.elastic_nm(th) >= threshold {
-        // Past the threshold at the start: the stroke runs back to where it falls below.
-        while -sgn * jp.elastic_nm(th) >= threshold {
-            th -= sgn * 0.01;
-        }
-        return (th, Limit::Torque);
-    }
-    loop {
-        if -sgn * jp.elastic_nm(th) >= threshold {
-            return (th, Limit::Torque);
-        }
-        if plant.torque_capacity_nm(j, th, dir == 1) + sgn * jp.elastic_nm(th) < 0.0 {
-            return (th, Limit::Robot);
-        }
-        if sgn * (th - limit) >= 0.0 {
-            return (th, Limit::Hardware);
-        }
-        th += sgn * 0.01;
-    }
+    carpal_control::assessment::truth::passive_deg(
+        &preset.params(),
+        &PlantParams::nominal(),
+        HARDWARE[j],
+        j,
+        dir,
+        start,
+        threshold,
+    )
 }
 
 /// The robot's static reach from `start` in direction `dir` against the relaxed patient: the
@@ -288,29 +267,17 @@ fn spasticity_index_orders_the_presets_and_the_torque_estimate_follows_the_truth
     }
 }
 
-/// The active-ROM truth of one joint and direction: from the start toward the active limit
-/// `a`, the first angle where the patient's push S·sat((a − θ)/e) no longer beats what the
-/// robot cannot cancel of its own stiffness and gravity (its capacity, where negative).
+/// The active-ROM truth (`assessment::truth::active_deg`) on the nominal robot from 0.
 fn active_truth(preset: PatientPreset, j: usize, dir: usize) -> f64 {
-    let p = preset.params();
-    let (jp, v) = (p.joints[j], p.voluntary);
-    let plant = PlantParams::nominal();
-    let sgn = if dir == 1 { 1.0 } else { -1.0 };
-    let a = jp.active_range_deg[dir];
-    let brake = if dir == 1 {
-        HARDWARE[j][1] - 8.0
-    } else {
-        HARDWARE[j][0] + 8.0
-    };
-    let mut th: f64 = 0.0;
-    loop {
-        let push = v.strength_nm[j] * (sgn * (a - th) / v.full_effort_error_deg).clamp(-1.0, 1.0);
-        let robot = plant.torque_capacity_nm(j, th, dir == 1).min(0.0);
-        if push + robot <= 0.0 || sgn * (th - brake) >= 0.0 {
-            return th;
-        }
-        th += sgn * 0.01;
-    }
+    carpal_control::assessment::truth::active_deg(
+        &preset.params(),
+        &PlantParams::nominal(),
+        HARDWARE[j],
+        carpal_control::assessment::BRAKE_ZONE_DEG,
+        j,
+        dir,
+        0.0,
+    )
 }
 
 #[test]

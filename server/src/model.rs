@@ -413,6 +413,44 @@ impl Status {
     }
 }
 
+/// What a record of the sessions table is: an exercise session, or one of the assessments.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, ToSchema)]
+#[serde(rename_all = "kebab-case")]
+pub enum Kind {
+    /// An exercise: a trajectory under a controller.
+    Exercise,
+    /// Passive range of motion.
+    PassiveRom,
+    /// Active range of motion.
+    ActiveRom,
+    /// Resistance to passive movement (spasticity).
+    Resistance,
+}
+
+impl Kind {
+    /// As stored and serialised.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Kind::Exercise => "exercise",
+            Kind::PassiveRom => "passive-rom",
+            Kind::ActiveRom => "active-rom",
+            Kind::Resistance => "resistance",
+        }
+    }
+
+    /// Parse a stored kind.
+    pub fn parse(s: &str) -> Option<Kind> {
+        [
+            Kind::Exercise,
+            Kind::PassiveRom,
+            Kind::ActiveRom,
+            Kind::Resistance,
+        ]
+        .into_iter()
+        .find(|k| k.as_str() == s)
+    }
+}
+
 /// The control loop's timing over one session (or the device's lifetime).
 #[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize, ToSchema)]
 pub struct LoopTiming {

@@ -24,7 +24,7 @@ use std::time::Duration;
 /// The reason a session stopped by the server's shutdown gives.
 pub const SHUTDOWN_REASON: &str = "server shutdown";
 
-/// Seed of the simulated robot's sensor noise.
+/// Seed of the simulated robot's sensor noise (the default of `--sim-seed`).
 pub const SIM_SEED: u64 = 2026;
 
 /// How `serve` runs.
@@ -45,6 +45,9 @@ pub struct ServeArgs {
     #[arg(long, env = "CARPAL_SIM_PATIENT", default_value = "healthy",
           value_parser = sim_patient_names())]
     pub sim_patient: String,
+    /// The simulated robot's (and patient's) noise seed.
+    #[arg(long, env = "CARPAL_SIM_SEED", default_value_t = SIM_SEED)]
+    pub sim_seed: u64,
     /// `wall` (1 kHz on the wall clock) or `virtual` (the simulated robot without sleeping).
     #[arg(long, env = "CARPAL_CLOCK", default_value = "wall", value_parser = ["wall", "virtual"])]
     pub clock: String,
@@ -86,7 +89,7 @@ fn open_device(args: &ServeArgs) -> Result<Box<dyn Device>, String> {
     match args.device.as_str() {
         "sim" => Ok(Box::new(SimDevice::with_patient(
             PlantParams::nominal(),
-            SIM_SEED,
+            args.sim_seed,
             Disturbance::None,
             PatientPreset::parse(&args.sim_patient).map(PatientPreset::params),
         ))),

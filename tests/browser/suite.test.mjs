@@ -268,6 +268,43 @@ test('the dashboard', { timeout: 300000 }, async (t0) => {
     await shot('09b-live-fault');
   });
 
+  await t.test('an assessment runs, its suggested range is accepted, and a session fits inside it', async () => {
+    // The fault test before this one leaves the robot latched: clear it (and latch an e-stop
+    // at the end, for the next test's Reset).
+    await admin.call('POST', '/device/reset');
+    const pat = (await admin.call('POST', '/patients', { code: 'P-ASSESS', notes: '' })).json;
+    assert.equal(pat.limits, null);
+    await open(`/history/${pat.id}`);
+    await page.click('#assess');
+    await page.click('#assess-passive-rom');
+    await page.waitForURL(/#\/assessment\/\d+/);
+    const aid = Number(page.url().match(/assessment\/(\d+)/)[1]);
+    await page.waitForSelector('#accept-range', { timeout: 120000 });
+    const a = (await admin.call('GET', `/assessments/${aid}`)).json;
+    assert.equal(a.status, 'completed');
+    assert.match(await page.textContent('tr[data-joint="FE"] .suggested'), /…/);
+    await shot('10-assessment-result');
+    await page.fill('#accept-omega-FE', '40');
+    await page.click('#accept-range');
+    await page.waitForSelector('text=Accepted as');
+    const p = (await admin.call('GET', `/patients/${pat.id}`)).json;
+    assert.deepEqual(p.limits.range_deg.FE, a.result.suggested_range_deg.FE);
+    assert.equal(p.limits.theta_v_max_deg_s.FE, 40);
+    const hist = (await admin.call('GET', `/patients/${pat.id}/range-history`)).json;
+    assert.equal(hist[0].source, `assessment:${aid}`);
+    // Inside the new range: hold the neutral posture, which the range holds (the wrist rests there).
+    await open(`/setup?patient=${pat.id}`);
+    await page.selectOption('#trajectory', 'hold');
+    await page.dispatchEvent('#trajectory', 'change');
+    await page.waitForFunction(() => document.querySelector('.preview-note')?.textContent.includes('Inside'));
+    await page.click('#schedule');
+    await page.waitForURL(new RegExp(`#/history/${pat.id}`));
+    assert.equal((await admin.call('GET', `/sessions?patient_id=${pat.id}`)).json.total, 1);
+    await page.waitForSelector(`tr[data-assessment="${aid}"]`);
+    await shot('11-history-with-assessment');
+    await admin.call('POST', '/estop');
+  });
+
   await t.test('a database that refuses writes shows STORAGE FAULT and the session faulted; the banner goes once it recovers', async () => {
     await open(`/today`);
     await page.click('#reset-device');

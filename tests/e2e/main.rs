@@ -2,6 +2,7 @@
 //! simulated robot on the virtual clock) and drives it over HTTP and WebSocket like a client.
 
 mod app;
+mod assessments;
 mod auth;
 mod contract;
 mod durability;

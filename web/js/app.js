@@ -13,6 +13,7 @@ import * as live from './views/live.js';
 import * as report from './views/report.js';
 import * as lab from './views/lab.js';
 import * as users from './views/users.js';
+import * as assessment from './views/assessment.js';
 
 export const app = {
   user: null,
@@ -24,7 +25,7 @@ export const app = {
 };
 
 const ROUTES = {
-  login, today, patients, history, setup, live, report, lab, users,
+  login, today, patients, history, setup, live, report, lab, users, assessment,
 };
 
 const NAV = [

@@ -1,6 +1,7 @@
 //! The HTTP API (DESIGN §6): REST under `/api/v1` with its OpenAPI document generated from the
 //! handlers (utoipa), the live WebSocket, errors as problem documents. docs/api.md explains it.
 
+pub mod assessments;
 pub mod audit;
 pub mod auth;
 #[cfg(test)]
@@ -105,6 +106,10 @@ pub fn api() -> (Router<AppState>, serde_json::Value) {
         .routes(routes!(patients::get, patients::patch, patients::delete))
         .routes(routes!(patients::history))
         .routes(routes!(patients::range_history))
+        .routes(routes!(assessments::create, assessments::list))
+        .routes(routes!(assessments::get))
+        .routes(routes!(assessments::stop))
+        .routes(routes!(assessments::accept))
         .routes(routes!(catalog::trajectories))
         .routes(routes!(catalog::preview))
         .routes(routes!(catalog::controllers))

@@ -149,6 +149,14 @@ fn retarget(v: &mut Value) -> usize {
         Value::Object(m) => {
             if let Some(Value::Object(props)) = m.get_mut("properties") {
                 for (name, p) in props.iter_mut() {
+                    // An optional one (`oneOf: [null, $ref]`): retarget the reference inside.
+                    let p = match p.get_mut("oneOf").and_then(Value::as_array_mut) {
+                        Some(alts) => match alts.iter_mut().find(|a| a.get("$ref").is_some()) {
+                            Some(r) => r,
+                            None => continue,
+                        },
+                        None => p,
+                    };
                     let bare_object =
                         p.get("type") == Some(&json!("object")) && p.get("properties").is_none();
                     let per_joint =
@@ -208,6 +216,12 @@ const LINKS: &[(&str, &str, &str, &[&str])] = &[
             "sessions_stop",
             "sessions_samples_csv",
         ],
+    ),
+    (
+        "/patients/{id}/assessments",
+        "post",
+        "201",
+        &["assessments_get", "assessments_stop", "assessments_accept"],
     ),
     (
         "/users",
@@ -390,6 +404,11 @@ mod tests {
             properties(&d, name, &mut found);
             assert!(found.len() >= at_least, "{name}: {found:?}");
             for p in found {
+                // An optional one is `oneOf: [null, $ref]`.
+                let p = p["oneOf"]
+                    .as_array()
+                    .and_then(|a| a.iter().find(|x| x.get("$ref").is_some()))
+                    .unwrap_or(p);
                 assert_eq!(
                     p["$ref"],
                     format!("#/components/schemas/{target}"),

@@ -9,7 +9,7 @@ use super::permissions::{
     StopSessions,
 };
 use crate::model::{SessionBounds, Status};
-use crate::rt::control::{Run, Sample};
+use crate::rt::control::{Motion, Run, Sample};
 use crate::rt::supervisor::SupervisorLimits;
 use crate::session::plan;
 use crate::store::samples::decode;
@@ -201,6 +201,7 @@ pub async fn list(
         to: q.to.as_deref().map(|s| parse_time("to", s)).transpose()?,
         limit: p.limit,
         offset: p.offset,
+        assessments: Some(false),
     };
     let (items, total) = state.store.sessions(&f).await?;
     Ok(Json(p.page(items, total)))
@@ -302,6 +303,11 @@ pub async fn start(
     Id(id): Id,
 ) -> ApiResult<Json<Session>> {
     let s = find(&state, id).await?;
+    if s.kind != crate::model::Kind::Exercise {
+        return Err(ApiError::Conflict(format!(
+            "{id} is an assessment: it starts when it is created (POST /patients/{{id}}/assessments)"
+        )));
+    }
     if s.status != Status::Scheduled {
         return Err(not_in(&s, "scheduled"));
     }
@@ -330,7 +336,7 @@ pub async fn start(
     let run = Box::new(Run {
         id,
         controller: gains.build(plan::loop_setup(&s.bounds)),
-        trajectory: trajectory.clone(),
+        motion: Motion::Trajectory(trajectory.clone()),
         periods: (s.duration_s * 1000.0).round() as u64,
         limits: SupervisorLimits::new(
             range.range_deg.to_array(),
@@ -361,7 +367,7 @@ pub async fn start(
     {
         return Err(not_in(&find(&state, id).await?, "scheduled"));
     }
-    if let Err(why) = state.robot.start(run, metrics).await {
+    if let Err(why) = state.robot.start(run, Some(metrics)).await {
         state
             .store
             .transition(id, Status::Running, Status::Scheduled)
@@ -395,6 +401,13 @@ pub async fn stop(
     if s.status != Status::Running {
         return Err(not_in(&s, "running"));
     }
+    stop_running(&state, me.user.id, id, &format!("session:{id}")).await?;
+    Ok(Json(find(&state, id).await?))
+}
+
+/// Stop the running record `id` (a session or an assessment; `target` names it in the audit
+/// log) and wait until its record is complete.
+pub async fn stop_running(state: &AppState, user: i64, id: i64, target: &str) -> ApiResult<()> {
     state
         .robot
         .stop(id)
@@ -402,14 +415,9 @@ pub async fn stop(
         .map_err(|_| ApiError::Unavailable("the control thread did not answer".into()))?;
     state
         .store
-        .audit(
-            Some(me.user.id),
-            "stop",
-            Some(&format!("session:{id}")),
-            None,
-        )
+        .audit(Some(user), "stop", Some(target), None)
         .await?;
-    Ok(Json(find(&state, id).await?))
+    Ok(())
 }
 
 /// The CSV header: one column per field and joint.

@@ -23,6 +23,7 @@ pub const FILES: &[(&str, &[u8])] = files![
     "js/plot.js",
     "js/roles.js",
     "js/util.js",
+    "js/views/assessment.js",
     "js/views/history.js",
     "js/views/lab.js",
     "js/views/live.js",

@@ -15,9 +15,10 @@ use super::histogram::Histogram;
 use super::supervisor::{Fault, Supervisor, SupervisorLimits, TimingLimits};
 use crate::device::{Device, PatientTask};
 use crate::model::LoopTiming;
+use carpal_control::assessment::{Program, ProgramStep};
 use carpal_control::controllers::AnyController;
 use carpal_control::trajectory::{Disturbance, Trajectory};
-use carpal_control::{Controller, JOINTS, PerJoint};
+use carpal_control::{Command, Controller, JOINTS, PerJoint, Reference};
 use rtrb::{Consumer, Producer, RingBuffer};
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, AtomicI64, AtomicU8, AtomicU32, AtomicU64, Ordering};
@@ -37,6 +38,15 @@ pub enum Clock {
     Virtual,
 }
 
+/// What a run makes the robot do.
+pub enum Motion {
+    /// An exercise: follow a trajectory.
+    Trajectory(Trajectory),
+    /// An assessment: the program gives each period's reference (or open-loop command) from
+    /// the measurement and the estimator, and says when it is done.
+    Assessment(Box<Program>),
+}
+
 /// A session ready to run: everything the control thread needs, built on the async side.
 pub struct Run {
     /// The session's id, echoed in every event.
@@ -44,7 +54,7 @@ pub struct Run {
     /// The controller, built for this device's loop set-up.
     pub controller: AnyController,
     /// The desired motion.
-    pub trajectory: Trajectory,
+    pub motion: Motion,
     /// Length in periods.
     pub periods: u64,
     /// The supervisor's limits for this session.
@@ -402,6 +412,7 @@ pub fn spawn(
                 last_theta_deg: [0.0; JOINTS],
                 rest_periods: 0,
                 approach: Approach::default(),
+                last_command: Command::default(),
                 announced: false,
             };
             t.main_loop();
@@ -441,6 +452,8 @@ struct ControlThread {
     rest_periods: u32,
     /// The running session's approach.
     approach: Approach,
+    /// The controller's command of the previous period (an assessment's torque sensor).
+    last_command: Command,
     /// The latched fault or e-stop has been made known (a session's end, or the idle state and
     /// a `Tripped` event); cleared by a reset.
     announced: bool,
@@ -614,11 +627,17 @@ impl ControlThread {
         }
         self.supervisor.set_limits(run.limits);
         self.device.set_disturbance(run.disturbance);
-        self.approach = Approach::new(
-            self.last_theta_deg,
-            &run.trajectory.reference(0.0),
-            run.limits.omega_max_deg_s,
-        );
+        // An exercise glides onto its trajectory; an assessment's program starts from the
+        // posture it was built at, which it returns to itself.
+        self.approach = match &run.motion {
+            Motion::Trajectory(t) => Approach::new(
+                self.last_theta_deg,
+                &t.reference(0.0),
+                run.limits.omega_max_deg_s,
+            ),
+            Motion::Assessment(_) => Approach::default(),
+        };
+        self.last_command = Command::default();
         let id = run.id;
         self.run = Some(run);
         self.k = 0;
@@ -664,9 +683,34 @@ impl ControlThread {
             return;
         };
         let t_s = self.k as f64 * PERIOD_NS as f64 * 1e-9;
-        let r = self.approach.apply(t_s, run.trajectory.reference(t_s));
         let y = m.controller_input();
-        let c = run.controller.step(&y, &r);
+        let (r, c) = match &mut run.motion {
+            Motion::Trajectory(t) => {
+                let r = self.approach.apply(t_s, t.reference(t_s));
+                (r, run.controller.step(&y, &r))
+            }
+            Motion::Assessment(p) => match p.step(t_s, &y, &self.last_command) {
+                ProgramStep::Track(r) => (r, run.controller.step(&y, &r)),
+                // Transparent (active ROM): the program's command as it is; the record's θd
+                // is where the wrist is, as nothing is asked of it.
+                ProgramStep::Command(dp_bar) => (
+                    Reference {
+                        theta_deg: y.theta_deg,
+                        omega_deg_s: y.omega_deg_s,
+                        accel_deg_s2: [0.0; JOINTS],
+                    },
+                    Command {
+                        dp_bar,
+                        ..Command::default()
+                    },
+                ),
+                ProgramStep::Done => {
+                    let _ = self.device.safe_state();
+                    return self.end(End::Completed);
+                }
+            },
+        };
+        self.last_command = c;
         if let Err(f) = self.supervisor.check_command(&c) {
             return self.fault(f);
         }
@@ -830,7 +874,7 @@ mod tests {
         Box::new(Run {
             id,
             controller: Gains::default_for(ControllerKind::Pid).build(sim.loop_setup()),
-            trajectory: Trajectory::Group1,
+            motion: Motion::Trajectory(Trajectory::Group1),
             periods: (seconds * 1000.0) as u64,
             limits,
             disturbance: Disturbance::None,

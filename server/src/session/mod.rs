@@ -21,8 +21,8 @@ pub const FRAME_BACKLOG: usize = 1024;
 
 /// What the recorder needs to know about a session the control thread is about to start.
 pub struct Pending {
-    /// How to compute its metrics.
-    pub metrics: MetricsConfig,
+    /// How to compute its metrics (an exercise's; an assessment has none).
+    pub metrics: Option<MetricsConfig>,
     /// Told whether the thread started it, or why not.
     pub reply: oneshot::Sender<Result<(), String>>,
 }
@@ -155,7 +155,7 @@ impl Robot {
 
     /// Start `run`; resolves once the thread has armed the robot, or with the reason it
     /// refused.
-    pub async fn start(&self, run: Box<Run>, metrics: MetricsConfig) -> Result<(), String> {
+    pub async fn start(&self, run: Box<Run>, metrics: Option<MetricsConfig>) -> Result<(), String> {
         let id = run.id;
         // After a stop the vented wrist may still swing for a moment: give it up to 5 s to
         // come to rest (the control thread refuses to start a moving wrist).
@@ -264,7 +264,7 @@ pub fn device_timing(s: &StatusSnapshot) -> LoopTiming {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::rt::control::ThreadState;
+    use crate::rt::control::{Motion, ThreadState};
     use crate::rt::supervisor::{SupervisorLimits, TimingLimits};
     use carpal_control::controllers::{ControllerKind, Gains};
     use carpal_control::plant::PlantParams;
@@ -340,14 +340,17 @@ mod tests {
         let run = Box::new(Run {
             id: 7,
             controller: Gains::default_for(ControllerKind::Pid).build(sim.loop_setup()),
-            trajectory: Trajectory::Group1,
+            motion: Motion::Trajectory(Trajectory::Group1),
             periods: 1000,
             limits: SupervisorLimits::symmetric([40.0; 3], [100.0; 3]),
             disturbance: Disturbance::None,
             task: crate::device::PatientTask::Exercise,
         });
         // Paused time: the 5 s wait for the answer elapses at once.
-        let why = robot.start(run, sim.metrics_config()).await.unwrap_err();
+        let why = robot
+            .start(run, Some(sim.metrics_config()))
+            .await
+            .unwrap_err();
         assert!(why.contains("did not answer"), "{why}");
         // The start is withdrawn, so a late Started finds nothing to record ...
         assert!(robot.take_pending(7).is_none());

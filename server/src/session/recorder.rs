@@ -7,7 +7,7 @@
 use super::writer::{self, SessionWriter};
 use super::{Pending, Robot};
 use crate::model::{ByJoint, Status};
-use crate::rt::control::{End, Event, Sample, ToControl};
+use crate::rt::control::{End, Event, Motion, Run, Sample, ToControl};
 use crate::rt::supervisor::Fault;
 use crate::store::Store;
 use crate::store::samples::{CHUNK, decode};
@@ -35,7 +35,7 @@ pub struct Inputs {
 /// The session being recorded.
 struct Recording {
     id: i64,
-    metrics: MetricsConfig,
+    metrics: Option<MetricsConfig>,
     chunk: Vec<Sample>,
     /// The next chunk's number. A chunk that could not be kept still takes its number, so the
     /// stored numbers show the gap.
@@ -233,6 +233,7 @@ async fn handle(robot: &Arc<Robot>, store: &Store, ev: Event, current: &mut Opti
                 dropped_samples: dropped_samples as i64 + rec.lost,
                 timing,
                 metrics: rec.metrics,
+                result: assessment_result(&run),
             });
         }
         Event::Tripped(f) => {
@@ -244,6 +245,34 @@ async fn handle(robot: &Arc<Robot>, store: &Store, ev: Event, current: &mut Opti
             notify(robot, json!({"type": "reset"}));
         }
     }
+}
+
+/// An assessment's result, as the API shows it (`GET /assessments/{id}`): the program's
+/// result with its per-joint parts keyed by joint name, and `rom_deg` and
+/// `suggested_range_deg` per joint at the top for a quick read. `None` for an exercise.
+fn assessment_result(run: &Run) -> Option<serde_json::Value> {
+    let Motion::Assessment(p) = &run.motion else {
+        return None;
+    };
+    let r = p.result();
+    let by_joint = |f: &dyn Fn(&carpal_control::assessment::JointResult) -> serde_json::Value| {
+        let mut m = serde_json::Map::new();
+        for j in Joint::ALL {
+            let v = r.joints[j.index()]
+                .as_ref()
+                .map_or(serde_json::Value::Null, f);
+            m.insert(j.name().to_owned(), v);
+        }
+        serde_json::Value::Object(m)
+    };
+    Some(json!({
+        "kind": r.kind,
+        "complete": r.complete,
+        "suggested_range_basis": r.suggested_range_basis,
+        "rom_deg": by_joint(&|j| json!(j.rom_deg)),
+        "suggested_range_deg": by_joint(&|j| json!(j.suggested_range_deg)),
+        "joints": by_joint(&|j| serde_json::to_value(j).unwrap_or_default()),
+    }))
 }
 
 /// A session's final status and reason. A session that lost samples to storage is faulted
@@ -328,6 +357,10 @@ pub async fn complete_interrupted(store: Store, ids: Vec<i64>) {
                 tracing::error!(session = id, "stored trajectory does not parse: no metrics");
                 return Ok(());
             };
+            if s.kind != crate::model::Kind::Exercise {
+                // An assessment's result lives in its program, which died with the server.
+                return Ok(());
+            }
             let config = super::plan::metrics_config(&s.bounds, s.duration_s, &trajectory);
             if let Some(m) = session_metrics(&store, id, s.samples, &config).await? {
                 store.set_interrupted_metrics(id, &m).await?;

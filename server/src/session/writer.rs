@@ -122,13 +122,15 @@ pub struct End {
     pub dropped_samples: i64,
     /// The loop's timing during the session.
     pub timing: LoopTiming,
-    /// How to compute its metrics.
-    pub metrics: MetricsConfig,
+    /// How to compute its metrics (an exercise's; an assessment has none).
+    pub metrics: Option<MetricsConfig>,
+    /// An assessment's result.
+    pub result: Option<serde_json::Value>,
 }
 
 enum Job {
     Chunk { seq: i64, samples: Vec<Sample> },
-    End(End),
+    End(Box<End>),
 }
 
 /// The recorder's end of a session's writer.
@@ -176,7 +178,7 @@ impl SessionWriter {
     pub fn end(self, end: End) {
         let how = (end.status, end.reason.clone());
         self.health.ends().insert(self.id, how);
-        if self.tx.send(Job::End(end)).is_err() {
+        if self.tx.send(Job::End(Box::new(end))).is_err() {
             self.health.ends().remove(&self.id);
             tracing::error!(session = self.id, "the session writer has gone");
         }
@@ -238,7 +240,7 @@ async fn run(
                 health.succeeded();
             }
             Job::End(end) => {
-                finish(&robot, &store, &health, id, stored, end).await;
+                finish(&robot, &store, &health, id, stored, *end).await;
                 health.ends().remove(&id);
                 health.succeeded();
                 let _ = robot.finished.send(id);
@@ -258,12 +260,15 @@ async fn finish(
     stored: i64,
     end: End,
 ) {
-    let metrics = match super::recorder::session_metrics(store, id, stored, &end.metrics).await {
-        Ok(m) => m,
-        Err(e) => {
-            tracing::error!(session = id, "cannot compute metrics: {e}");
-            None
-        }
+    let metrics = match &end.metrics {
+        None => None,
+        Some(config) => match super::recorder::session_metrics(store, id, stored, config).await {
+            Ok(m) => m,
+            Err(e) => {
+                tracing::error!(session = id, "cannot compute metrics: {e}");
+                None
+            }
+        },
     };
     let f = Finish {
         status: end.status,
@@ -272,6 +277,7 @@ async fn finish(
         timing: Some(end.timing),
         samples: stored,
         dropped_samples: end.dropped_samples,
+        result: end.result.clone(),
     };
     let recorded = retry(health, id, "the end of the session", || {
         store.finish_session(id, &f)

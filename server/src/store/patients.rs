@@ -198,6 +198,21 @@ impl Store {
         user_id: i64,
         source: &str,
     ) -> Result<Option<Patient>, Error> {
+        self.update_patient_accepting(p, user_id, source, None)
+            .await
+            .map(|r| r.map(|(p, _)| p))
+    }
+
+    /// [`Store::update_patient`], and with `accepting` the assessment whose suggested range
+    /// this is marked accepted, in the same transaction; the flag says whether it was (false:
+    /// already accepted, and nothing changed).
+    pub async fn update_patient_accepting(
+        &self,
+        p: &Patient,
+        user_id: i64,
+        source: &str,
+        accepting: Option<i64>,
+    ) -> Result<Option<(Patient, bool)>, Error> {
         let t = now();
         let mut tx = self.pool().begin_with("BEGIN IMMEDIATE").await?;
         let old: Option<String> = sqlx::query_scalar("SELECT limits FROM patients WHERE id = ?")
@@ -206,6 +221,22 @@ impl Store {
             .await?;
         let Some(old) = old else { return Ok(None) };
         let old: Option<SafeRange> = decode(&old)?;
+        if let Some(a) = accepting {
+            let n = sqlx::query(
+                "UPDATE sessions SET accepted_at = ?, accepted_by = ? \
+                 WHERE id = ? AND accepted_at IS NULL",
+            )
+            .bind(&t)
+            .bind(user_id)
+            .bind(a)
+            .execute(&mut *tx)
+            .await?
+            .rows_affected();
+            if n == 0 {
+                let current = self.patient(p.id).await?;
+                return Ok(current.map(|c| (c, false)));
+            }
+        }
         let row: Row = sqlx::query_as(&format!(
             "UPDATE patients SET code = ?, notes = ?, side = ?, limits = ?, updated_at = ? \
              WHERE id = ? RETURNING {COLUMNS}"
@@ -222,7 +253,7 @@ impl Store {
             record_range(&mut tx, p.id, &t, Some(user_id), source, old, p.limits).await?;
         }
         tx.commit().await?;
-        Patient::try_from(row).map(Some)
+        Patient::try_from(row).map(|p| Some((p, true)))
     }
 
     /// Every change to patient `id`'s safe range, oldest first.

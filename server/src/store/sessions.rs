@@ -3,7 +3,7 @@
 
 use super::patients::json;
 use super::{Error, Store, now};
-use crate::model::{LoopTiming, SessionBounds, Status};
+use crate::model::{Kind, LoopTiming, SessionBounds, Status};
 
 /// A session record.
 #[derive(Clone, Debug, PartialEq, serde::Serialize, utoipa::ToSchema)]
@@ -47,6 +47,18 @@ pub struct Session {
     pub samples: i64,
     /// Samples the recorder never received (the ring overflowed).
     pub dropped_samples: i64,
+    /// An exercise, or an assessment (`GET /assessments/{id}` shows it as one).
+    pub kind: Kind,
+    /// An assessment's configuration.
+    #[schema(value_type = Option<Object>)]
+    pub assessment: Option<serde_json::Value>,
+    /// An assessment's result, once it ended.
+    #[schema(value_type = Option<Object>)]
+    pub result: Option<serde_json::Value>,
+    /// When an assessment's suggested range was accepted as the patient's safe range.
+    pub accepted_at: Option<String>,
+    /// Who accepted it.
+    pub accepted_by: Option<i64>,
 }
 
 /// A session to schedule.
@@ -83,6 +95,8 @@ pub struct Finish<'a> {
     pub samples: i64,
     /// Samples lost before the recorder.
     pub dropped_samples: i64,
+    /// An assessment's result.
+    pub result: Option<serde_json::Value>,
 }
 
 /// Which sessions to list.
@@ -100,6 +114,8 @@ pub struct Filter {
     pub limit: i64,
     /// Page start.
     pub offset: i64,
+    /// `Some(false)`: exercise sessions only; `Some(true)`: assessments only; `None`: both.
+    pub assessments: Option<bool>,
 }
 
 #[derive(sqlx::FromRow)]
@@ -122,6 +138,11 @@ struct Row {
     timing: Option<String>,
     samples: i64,
     dropped_samples: i64,
+    kind: String,
+    assessment: Option<String>,
+    result: Option<String>,
+    accepted_at: Option<String>,
+    accepted_by: Option<i64>,
 }
 
 fn decode<T: serde::de::DeserializeOwned>(s: &str) -> Result<T, Error> {
@@ -151,13 +172,19 @@ impl TryFrom<Row> for Session {
             timing: r.timing.as_deref().map(decode).transpose()?,
             samples: r.samples,
             dropped_samples: r.dropped_samples,
+            kind: Kind::parse(&r.kind)
+                .ok_or_else(|| Error::Decode(format!("bad kind {}", r.kind).into()))?,
+            assessment: r.assessment.as_deref().map(decode).transpose()?,
+            result: r.result.as_deref().map(decode).transpose()?,
+            accepted_at: r.accepted_at,
+            accepted_by: r.accepted_by,
         })
     }
 }
 
 const COLUMNS: &str = "id, patient_id, trajectory, controller, params, duration_s, bounds, \
     scheduled_for, status, reason, created_by, created_at, started_at, ended_at, metrics, \
-    timing, samples, dropped_samples";
+    timing, samples, dropped_samples, kind, assessment, result, accepted_at, accepted_by";
 
 impl Store {
     /// Schedule a session.
@@ -181,6 +208,35 @@ impl Store {
         row.try_into()
     }
 
+    /// Record an assessment about to start: `scheduled` now, to be claimed at once by its
+    /// start (the same conditional transition as a session's).
+    pub async fn create_assessment(
+        &self,
+        a: &NewSession,
+        kind: Kind,
+        config: &serde_json::Value,
+    ) -> Result<Session, Error> {
+        let row: Row = sqlx::query_as(&format!(
+            "INSERT INTO sessions (patient_id, trajectory, controller, params, duration_s, bounds, \
+             scheduled_for, status, created_by, created_at, kind, assessment) \
+             VALUES (?, ?, ?, ?, ?, ?, ?, 'scheduled', ?, ?, ?, ?) RETURNING {COLUMNS}"
+        ))
+        .bind(a.patient_id)
+        .bind(json(&a.trajectory))
+        .bind(&a.controller)
+        .bind(json(&a.params))
+        .bind(a.duration_s)
+        .bind(json(&a.bounds))
+        .bind(&a.scheduled_for)
+        .bind(a.created_by)
+        .bind(now())
+        .bind(kind.as_str())
+        .bind(json(config))
+        .fetch_one(self.pool())
+        .await?;
+        row.try_into()
+    }
+
     /// A session by id.
     pub async fn session(&self, id: i64) -> Result<Option<Session>, Error> {
         let row: Option<Row> =
@@ -194,13 +250,17 @@ impl Store {
     /// Sessions matching `f`, newest scheduled first, with the total before paging.
     pub async fn sessions(&self, f: &Filter) -> Result<(Vec<Session>, i64), Error> {
         let filter = "WHERE (?1 IS NULL OR patient_id = ?1) AND (?2 IS NULL OR status = ?2) \
-                      AND (?3 IS NULL OR scheduled_for >= ?3) AND (?4 IS NULL OR scheduled_for < ?4)";
+                      AND (?3 IS NULL OR scheduled_for >= ?3) AND (?4 IS NULL OR scheduled_for < ?4) \
+                      AND (?7 IS NULL OR (kind <> 'exercise') = ?7)";
         let status = f.status.map(Status::as_str);
         let total: i64 = sqlx::query_scalar(&format!("SELECT COUNT(*) FROM sessions {filter}"))
             .bind(f.patient_id)
             .bind(status)
             .bind(&f.from)
             .bind(&f.to)
+            .bind(0)
+            .bind(0)
+            .bind(f.assessments)
             .fetch_one(self.pool())
             .await?;
         let rows: Vec<Row> = sqlx::query_as(&format!(
@@ -213,6 +273,7 @@ impl Store {
         .bind(&f.to)
         .bind(f.limit)
         .bind(f.offset)
+        .bind(f.assessments)
         .fetch_all(self.pool())
         .await?;
         let items = rows
@@ -260,7 +321,7 @@ impl Store {
     pub async fn finish_session(&self, id: i64, f: &Finish<'_>) -> Result<bool, Error> {
         let n = sqlx::query(
             "UPDATE sessions SET status = ?, reason = ?, metrics = ?, timing = ?, samples = ?, \
-             dropped_samples = ?, ended_at = ? WHERE id = ? AND status = 'running'",
+             dropped_samples = ?, ended_at = ?, result = ? WHERE id = ? AND status = 'running'",
         )
         .bind(f.status.as_str())
         .bind(f.reason)
@@ -269,6 +330,7 @@ impl Store {
         .bind(f.samples)
         .bind(f.dropped_samples)
         .bind(now())
+        .bind(f.result.as_ref().map(json))
         .bind(id)
         .execute(self.pool())
         .await?
@@ -353,6 +415,7 @@ mod tests {
             timing: None,
             samples: 5,
             dropped_samples: 0,
+            result: None,
         };
         assert!(
             !s.finish_session(id, &late_end).await.unwrap(),

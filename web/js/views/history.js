@@ -10,17 +10,30 @@ const FINISHED = ['completed', 'stopped', 'faulted', 'interrupted'];
 export async function render(main, { parts, app }) {
   const id = Number(parts[0]);
   const [p, hist] = await Promise.all([get(`/patients/${id}`), get(`/patients/${id}/sessions?limit=500`)]);
-  const sessions = hist.items.slice().sort((a, b) => (a.started_at || a.scheduled_for).localeCompare(b.started_at || b.scheduled_for));
+  const all = hist.items.slice().sort((a, b) => (a.started_at || a.scheduled_for).localeCompare(b.started_at || b.scheduled_for));
   main.append(h('div.view-head',
     h('h1', `Patient ${p.code}`),
     h('div.buttons',
       can(app.user, 'editPatients') ? h('a.button.secondary', { href: `#/patients/${id}/edit` }, 'Edit') : null,
+      can(app.user, 'run') ? h('a.button.secondary#assess', { href: `#/assessment/new?patient=${id}` }, 'Assess') : null,
       can(app.user, 'schedule') ? h('a.button.primary', { href: `#/setup?patient=${id}` }, 'New session') : null)),
   p.notes ? h('p', p.notes) : null,
   h('p.range', 'Safe range: ', p.limits ? JOINTS.map((j) => h('span.chip', `${j} ${rangeText(p.limits, j)}`))
     : h('span.chip.warn', 'none yet: enter one, or accept an assessment\'s suggestion, before a session'),
   p.side ? h('span.muted', ` · ${p.side} side`) : null));
 
+  const sessions = all.filter((s) => s.kind === 'exercise');
+  const assessments = all.filter((s) => s.kind !== 'exercise').reverse();
+  if (assessments.length) {
+    main.append(h('h2', `Assessments (${assessments.length})`), h('div.scroll', h('table.list.assessments',
+      h('thead', h('tr', ['When', 'Kind', 'Status', 'FE', 'AA', 'PS', ''].map((c) => h('th', c)))),
+      h('tbody', assessments.map((a) => h('tr', { dataset: { assessment: a.id } },
+        h('td', fmtDateTime(a.started_at || a.scheduled_for)),
+        h('td', a.kind),
+        h('td', statusBadge(a.status, a.reason)),
+        JOINTS.map((j) => h('td.num', a.result?.rom_deg?.[j] ? a.result.rom_deg[j].map((x) => num(x, 1)).join(' … ') + '°' : '—')),
+        h('td', h('a.button.secondary', { href: `#/assessment/${a.id}` }, 'Result'))))))));
+  }
   const withMetrics = sessions.filter((s) => s.metrics);
   const plots = [];
   if (withMetrics.length) {
