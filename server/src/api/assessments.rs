@@ -323,7 +323,7 @@ pub async fn create(
         .create_assessment(
             &NewSession {
                 patient_id: patient.id,
-                trajectory: serde_json::json!(which.kind().as_str()),
+                trajectory: serde_json::Value::Null,
                 controller: gains.kind().name().to_owned(),
                 params,
                 duration_s,

@@ -151,18 +151,23 @@ fn retarget(v: &mut Value) -> usize {
                 for (name, p) in props.iter_mut() {
                     // An optional one (`oneOf: [null, $ref]`): retarget the reference inside.
                     let p = match p.get_mut("oneOf").and_then(Value::as_array_mut) {
-                        Some(alts) => match alts.iter_mut().find(|a| a.get("$ref").is_some()) {
+                        Some(alts) => match alts
+                            .iter_mut()
+                            .find(|a| a.get("type") != Some(&json!("null")))
+                        {
                             Some(r) => r,
                             None => continue,
                         },
                         None => p,
                     };
-                    let bare_object =
-                        p.get("type") == Some(&json!("object")) && p.get("properties").is_none();
+                    let untyped = p.get("properties").is_none();
+                    // `Option<Object>`: `type: [object, null]`, made `oneOf: [null, $ref]`.
+                    let nullable = p.get("type") == Some(&json!(["object", "null"])) && untyped;
+                    let bare_object = p.get("type") == Some(&json!("object")) && untyped;
                     let per_joint =
                         p.get("$ref") == Some(&json!("#/components/schemas/PerJointF64"));
                     let target = match name.as_str() {
-                        "trajectory" if bare_object => "Trajectory",
+                        "trajectory" if bare_object || nullable => "Trajectory",
                         "theta_max_deg" if per_joint => "JointThetaMaxDeg",
                         "theta_v_max_deg_s" if per_joint => "JointSpeedDegS",
                         _ => continue,
@@ -171,6 +176,9 @@ fn retarget(v: &mut Value) -> usize {
                     // A description beside a $ref is allowed in OpenAPI 3.1.
                     if let Some(d) = p.get("description") {
                         r["description"] = d.clone();
+                    }
+                    if nullable {
+                        r = json!({"oneOf": [{"type": "null"}, r]});
                     }
                     *p = r;
                     n += 1;
@@ -418,6 +426,11 @@ mod tests {
         }
         for schema in ["NewSession", "Session"] {
             let t = &d["components"]["schemas"][schema]["properties"]["trajectory"];
+            // A session record's is optional (null for an assessment): `oneOf: [null, $ref]`.
+            let t = t["oneOf"]
+                .as_array()
+                .and_then(|a| a.iter().find(|x| x.get("$ref").is_some()))
+                .unwrap_or(t);
             let t = resolve(&d, t);
             let alts = t["oneOf"]
                 .as_array()
@@ -527,7 +540,7 @@ mod tests {
                 n += 1;
             }
         }
-        assert_eq!(n, 12);
+        assert_eq!(n, 15);
     }
 
     /// Every error is declared as a problem document; every route but the public ones declares

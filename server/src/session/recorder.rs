@@ -353,14 +353,14 @@ pub async fn complete_interrupted(store: Store, ids: Vec<i64>) {
             let Some(s) = store.session(id).await? else {
                 return Ok(());
             };
-            let Ok(trajectory) = super::plan::trajectory(&s.trajectory) else {
-                tracing::error!(session = id, "stored trajectory does not parse: no metrics");
-                return Ok(());
-            };
             if s.kind != crate::model::Kind::Exercise {
                 // An assessment's result lives in its program, which died with the server.
                 return Ok(());
             }
+            let Ok(trajectory) = super::plan::trajectory(&s.trajectory) else {
+                tracing::error!(session = id, "stored trajectory does not parse: no metrics");
+                return Ok(());
+            };
             let config = super::plan::metrics_config(&s.bounds, s.duration_s, &trajectory);
             if let Some(m) = session_metrics(&store, id, s.samples, &config).await? {
                 store.set_interrupted_metrics(id, &m).await?;

@@ -12,8 +12,9 @@ pub struct Session {
     pub id: i64,
     /// Whose session.
     pub patient_id: i64,
-    /// The trajectory: a catalogue name or a trajectory object.
-    #[schema(value_type = Object)]
+    /// The trajectory: a catalogue name or a trajectory object; null for an assessment (its
+    /// program is in `assessment`).
+    #[schema(value_type = Option<Object>)]
     pub trajectory: serde_json::Value,
     /// Controller name.
     pub controller: String,
