@@ -212,7 +212,9 @@ test('the dashboard', { timeout: 300000 }, async (t0) => {
     for (const key of ['rmse_deg', 'e_m_deg', 't_s_s', 'max_abs_u_bar']) {
       for (const j of ['FE', 'AA', 'PS']) {
         const cell = await page.textContent(`#metrics tr[data-metric="${key}"] td[data-joint="${j}"]`);
-        assert.equal(cell, Number(s.metrics[j][key]).toFixed(3), `${key} ${j}`);
+        // A metric whose window the session did not reach is null, shown as a dash.
+        const v = s.metrics[j][key];
+        assert.equal(cell, v === null ? '—' : Number(v).toFixed(3), `${key} ${j}`);
       }
     }
     assert.match(await page.textContent('#timing'), new RegExp(String(s.timing.periods)));

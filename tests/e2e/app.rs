@@ -313,6 +313,20 @@ impl Drop for App {
     }
 }
 
+/// A finished record's metrics: computed from its samples, with the metrics whose window the
+/// samples do not reach null, never 0 (issue 13: e_m needs 5 s, RMSE, band and t_s more than
+/// 10 s).
+#[track_caller]
+pub fn assert_metrics_as_far_as_it_ran(s: &Value) {
+    let m = &s["metrics"]["FE"];
+    assert!(m["max_abs_u_bar"].is_number(), "{s}");
+    let ran_s = s["samples"].as_f64().unwrap() / 1000.0;
+    assert_eq!(m["e_m_deg"].is_number(), ran_s >= 5.0, "{ran_s} s: {s}");
+    for k in ["rmse_deg", "band_deg", "t_s_s"] {
+        assert_eq!(m[k].is_number(), ran_s > 10.0, "{k}, {ran_s} s: {s}");
+    }
+}
+
 /// The issue's example patient.
 pub fn example_patient(code: &str) -> Value {
     json!({"code": code, "notes": "right wrist, post-stroke",

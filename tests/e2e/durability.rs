@@ -51,7 +51,7 @@ fn sigterm_during_a_session_stops_it_flushes_the_samples_and_exits_cleanly() {
         n,
         "the last partial chunk was flushed"
     );
-    assert!(s["metrics"]["FE"]["rmse_deg"].is_number(), "{s}");
+    crate::app::assert_metrics_as_far_as_it_ran(&s);
     let audit_free_restart = again.get("/device", Some(&t)).expect(200);
     assert_eq!(audit_free_restart["state"], "idle");
 }
@@ -77,7 +77,7 @@ fn after_kill_9_the_next_start_marks_the_session_interrupted_and_keeps_its_chunk
     );
     // Its metrics, from the kept chunks (computed just after the start).
     let s = again.wait_session(&t, id, |s| !s["metrics"].is_null());
-    assert!(s["metrics"]["FE"]["e_m_deg"].is_number(), "{s}");
+    crate::app::assert_metrics_as_far_as_it_ran(&s);
     assert_eq!(s["status"], "interrupted", "{s}");
     // The robot is free for the next session.
     let patient = again.patient(&t, "P-101");

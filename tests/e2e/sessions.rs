@@ -193,7 +193,7 @@ fn a_stop_request_or_a_websocket_estop_ends_the_session_stopped() {
     assert_eq!(s["status"], "stopped");
     assert_eq!(s["reason"], Value::Null);
     assert!(s["samples"].as_i64().unwrap() > 0);
-    assert!(s["metrics"]["FE"]["e_m_deg"].is_number(), "{s}");
+    crate::app::assert_metrics_as_far_as_it_ran(&s);
     assert_eq!(app.get("/device", Some(&t)).expect(200)["state"], "idle");
 
     let id = app.schedule(&t, patient, 1800.0);

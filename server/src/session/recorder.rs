@@ -342,7 +342,30 @@ pub async fn session_metrics(
         AA: per[1],
         PS: per[2],
     };
-    Ok(Some(serde_json::to_value(by_joint).unwrap_or_default()))
+    let mut v = serde_json::to_value(by_joint).unwrap_or_default();
+    uncovered_to_null(&mut v, stored as f64 * config.dt_s, config);
+    Ok(Some(v))
+}
+
+/// A metric whose window the record does not cover is null, never 0 (issue 13: an e-stopped
+/// 9.5 s session reported RMSE 0.000 and band 0.000, and the trend plotted that as
+/// improvement): e_m needs the whole of [0, e_m_window_s), RMSE, band and settling time some of
+/// [steady_from_s, end).
+fn uncovered_to_null(metrics: &mut serde_json::Value, ran_s: f64, config: &MetricsConfig) {
+    let mut nulls = Vec::new();
+    if ran_s < config.e_m_window_s {
+        nulls.push("e_m_deg");
+    }
+    if ran_s <= config.steady_from_s {
+        nulls.extend(["rmse_deg", "band_deg", "t_s_s"]);
+    }
+    for j in Joint::ALL {
+        if let Some(m) = metrics.get_mut(j.name()).and_then(|m| m.as_object_mut()) {
+            for k in &nulls {
+                m.insert((*k).to_owned(), serde_json::Value::Null);
+            }
+        }
+    }
 }
 
 /// After the start-up repair: the metrics of each `interrupted` session in `ids`, from the
@@ -374,5 +397,42 @@ pub async fn complete_interrupted(store: Store, ids: Vec<i64>) {
                 "cannot compute the interrupted session's metrics: {e}"
             );
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use carpal_control::Bounds;
+
+    fn metrics() -> serde_json::Value {
+        let m = json!({"e_m_deg": 0.0, "rmse_deg": 0.0, "band_deg": 0.0, "t_s_s": 0.0,
+                       "violations": 0});
+        json!({"FE": m, "AA": m, "PS": m})
+    }
+
+    #[test]
+    fn metrics_whose_window_a_short_record_misses_are_null() {
+        let config = MetricsConfig::paper(1e-3, None, Bounds::PAPER);
+        // The issue's e-stopped session: 9.5 s, before the 10 s steady window.
+        let mut m = metrics();
+        uncovered_to_null(&mut m, 9.5, &config);
+        for j in ["FE", "AA", "PS"] {
+            for k in ["rmse_deg", "band_deg", "t_s_s"] {
+                assert!(m[j][k].is_null(), "{j} {k}: {m}");
+            }
+            assert_eq!(m[j]["e_m_deg"], 0.0, "e_m's 5 s window is covered");
+            assert_eq!(m[j]["violations"], 0);
+        }
+        let mut m = metrics();
+        uncovered_to_null(&mut m, 3.0, &config);
+        assert!(m["FE"]["e_m_deg"].is_null());
+        let mut m = metrics();
+        uncovered_to_null(&mut m, 10.5, &config);
+        assert_eq!(
+            m,
+            metrics(),
+            "a record past both windows keeps every figure"
+        );
     }
 }

@@ -34,11 +34,15 @@ export async function render(main, { parts, app }) {
         JOINTS.map((j) => h('td.num', a.result?.rom_deg?.[j] ? a.result.rom_deg[j].map((x) => num(x, 1)).join(' … ') + '°' : '—')),
         h('td', h('a.button.secondary', { href: `#/assessment/${a.id}` }, 'Result'))))))));
   }
-  const withMetrics = sessions.filter((s) => s.metrics);
+  // Trends are over the sessions that ran their length: a stopped or faulted one ended early, and
+  // its figures are not the exercise's (they are in the table below, marked by their status).
+  const withMetrics = sessions.filter((s) => s.metrics && s.status === 'completed');
   const plots = [];
   if (withMetrics.length) {
     const grid = h('div.plot-grid.trends');
-    main.append(h('h2', `Trends over ${withMetrics.length} session${withMetrics.length === 1 ? '' : 's'}`), grid);
+    const left = sessions.filter((s) => s.metrics && s.status !== 'completed').length;
+    main.append(h('h2', `Trends over ${withMetrics.length} completed session${withMetrics.length === 1 ? '' : 's'}`),
+      left ? h('p.muted', `${left} stopped, faulted or interrupted session${left === 1 ? ' is' : 's are'} left out of the trends.`) : null, grid);
     const x = withMetrics.map((_, i) => i + 1);
     for (const [key, title, unit] of [['rmse_deg', 'RMSE', '°'], ['e_m_deg', 'e_m (max |e| before 5 s)', '°'], ['t_s_s', 'Settling time t_s', 's']]) {
       const el = h('div.plot');
