@@ -367,6 +367,15 @@ fn bad_assessment_requests_are_refused_and_change_nothing() {
             &["joints"][..],
         ),
         (
+            json!({"kind": "passive-rom", "passive_speed_deg_s": 1e-300}),
+            &["passive_speed_deg_s", "at least 1"][..],
+        ),
+        (
+            json!({"kind": "resistance", "resistance_speeds_deg_s": [1e-300],
+                   "passive_range_deg": {"FE": [-10, 10], "AA": [-10, 10], "PS": [-10, 10]}}),
+            &["resistance_speeds_deg_s"][..],
+        ),
+        (
             json!({"kind": "active-rom", "passive_range_deg":
                    {"FE": [-10, 10], "AA": [-10, 10], "PS": [-10, 10]}}),
             &["passive_range_deg"][..],
@@ -391,6 +400,28 @@ fn bad_assessment_requests_are_refused_and_change_nothing() {
     )
     .problem(404);
     assert_eq!(count(&app), before);
+    // A speed limit near 0 would make the protocol endless (found by schemathesis: 507 for an
+    // infinite length).
+    let slow = app
+        .post(
+            "/patients",
+            Some(&admin),
+            &json!({"code": "P-SLOW", "limits": {"theta_max_deg": {"FE": 30, "AA": 20, "PS": 40},
+                    "theta_v_max_deg_s": {"FE": 5e-324, "AA": 60, "PS": 60}}}),
+        )
+        .expect(201)["id"]
+        .as_i64()
+        .unwrap();
+    for kind in ["passive-rom", "active-rom"] {
+        let d = app
+            .post(
+                &format!("/patients/{slow}/assessments"),
+                Some(&admin),
+                &json!({"kind": kind}),
+            )
+            .problem(409);
+        assert!(d.contains("speed limit"), "{kind}: {d}");
+    }
     // One motion at a time: not while a session runs.
     app.send(
         "PATCH",

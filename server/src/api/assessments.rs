@@ -33,6 +33,11 @@ use serde::{Deserialize, Serialize};
 use std::time::{Duration, Instant};
 use utoipa::{IntoParams, ToSchema};
 
+/// The longest an assessment may take (s).
+pub const MAX_DURATION_S: f64 = 3600.0;
+/// The slowest speed limit (θ̄v, deg/s) an assessment can work within.
+pub const MIN_SPEED_DEG_S: f64 = 1.0;
+
 /// Which assessment.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, ToSchema)]
 #[serde(rename_all = "kebab-case")]
@@ -171,6 +176,20 @@ async fn config(
         .map_or([HARDWARE_THETA_V_MAX_DEG_S; JOINTS], |l| {
             l.theta_v_max_deg_s.to_array()
         });
+    // A speed limit near 0 makes every protocol endless, its calibration run included
+    // (schemathesis: a patient with θ̄v of 5e-324 deg/s gave an infinite length, then a 507).
+    if let Some(j) = Joint::ALL
+        .into_iter()
+        .find(|j| speeds[j.index()] < MIN_SPEED_DEG_S)
+    {
+        return Err(ApiError::Conflict(format!(
+            "{}'s speed limit on {} ({} deg/s) is below the {MIN_SPEED_DEG_S} deg/s an \
+             assessment needs",
+            patient.code,
+            j.name(),
+            speeds[j.index()]
+        )));
+    }
     let mut c = AssessmentConfig::new(
         body.kind.program(),
         HARDWARE_THETA_MAX_DEG.map(|t| [-t, t]),
@@ -218,6 +237,18 @@ async fn config(
         ));
     }
     c.validate().map_err(ApiError::Invalid)?;
+    // As for θ̄v: a crawl makes the protocol (and its calibration run) endless.
+    let slowest = c
+        .resistance_speeds_deg_s
+        .iter()
+        .copied()
+        .fold(c.passive_speed_deg_s, f64::min);
+    if slowest < MIN_SPEED_DEG_S {
+        return Err(ApiError::Invalid(format!(
+            "passive_speed_deg_s and resistance_speeds_deg_s must be at least \
+             {MIN_SPEED_DEG_S} deg/s, got {slowest}"
+        )));
+    }
     Ok(c)
 }
 
@@ -307,6 +338,14 @@ pub async fn create(
     let program =
         built.map_err(|e| ApiError::Conflict(format!("the assessment cannot start here: {e}")))?;
     let duration_s = program.duration_bound_s();
+    // A backstop: no protocol may run for hours.
+    if !(duration_s.is_finite() && duration_s <= MAX_DURATION_S) {
+        return Err(ApiError::Conflict(format!(
+            "the assessment would take up to {duration_s:.0} s, more than {MAX_DURATION_S} s: \
+             the patient's speed limit ({:?} deg/s) is too low for it",
+            cfg.speed_limit_deg_s
+        )));
+    }
     state
         .store
         .check_space(duration_s)
