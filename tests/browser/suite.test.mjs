@@ -226,6 +226,19 @@ test('the dashboard', { timeout: 300000 }, async (t0) => {
     const csv = await page.evaluate(async (u) => { const r = await fetch(u, { credentials: 'same-origin' }); return { status: r.status, type: r.headers.get('content-type'), head: (await r.text()).slice(0, 30) }; }, href);
     assert.equal(csv.status, 200);
     assert.match(csv.head, /^k,t_s,/);
+    // It was e-stopped: the report asks why, and takes the therapist's notes.
+    assert.ok(await page.isVisible('#stop-reason-missing'));
+    await page.fill('#notes-pain-before', '2');
+    await page.fill('#notes-pain-after', '3');
+    await page.fill('#notes-fatigue', '4');
+    await page.fill('#notes-stop-reason', 'the patient asked to stop');
+    await page.fill('#notes-text', 'tight at the end of flexion');
+    await page.click('#save-notes');
+    await page.waitForSelector('#stop-reason-missing', { state: 'detached' });
+    const noted = (await admin.call('GET', `/sessions/${sessionId}`)).json;
+    assert.deepEqual(noted.notes, { pain_before: 2, pain_after: 3, fatigue: 4,
+      stop_reason: 'the patient asked to stop', text: 'tight at the end of flexion' });
+    assert.deepEqual(noted.missing, []);
     await shot('08-report');
   });
 
@@ -233,7 +246,9 @@ test('the dashboard', { timeout: 300000 }, async (t0) => {
     await open(`/history/${patientId}`);
     await page.waitForSelector(`tr[data-session="${sessionId}"]`);
     assert.match(await page.textContent(`tr[data-session="${sessionId}"]`), /stopped/);
-    assert.equal(await page.locator('.trends canvas').count(), 3);
+    // Its only session was e-stopped: no trend yet, and the page says why (issue 13).
+    assert.equal(await page.locator('.trends canvas').count(), 0);
+    assert.match(await page.textContent('.trends-left-out'), /1 stopped, faulted or interrupted session is left out/);
     await shot('09-history');
   });
 

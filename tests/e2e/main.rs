@@ -9,6 +9,7 @@ mod durability;
 mod estop;
 mod lab;
 mod login_flood;
+mod notes;
 mod range;
 mod same_origin;
 mod sessions;

@@ -76,6 +76,8 @@ permissions! {
     StopSessions: [Therapist] "stop sessions";
     /// Reset the device after an e-stop or a fault.
     ResetDevice: [Therapist] "reset the device";
+    /// Write a session's clinical notes.
+    EditNotes: [Therapist] "write session notes";
     /// Export a session's samples.
     ExportSamples: [Therapist, Researcher] "export samples";
     /// Run controller comparisons in simulation.

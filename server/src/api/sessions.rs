@@ -5,15 +5,15 @@ use super::auth::CurrentUser;
 use super::error::{ApiError, ApiJson, ApiQuery, ApiResult, Id, Problem};
 use super::patients::find as find_patient;
 use super::permissions::{
-    Allowed, CancelSessions, ExportSamples, RescheduleSessions, ScheduleSessions, StartMotion,
-    StopSessions,
+    Allowed, CancelSessions, EditNotes, ExportSamples, RescheduleSessions, ScheduleSessions,
+    StartMotion, StopSessions,
 };
 use crate::model::{SessionBounds, Status};
 use crate::rt::control::{Motion, Run, Sample};
 use crate::rt::supervisor::SupervisorLimits;
 use crate::session::plan;
 use crate::store::samples::decode;
-use crate::store::sessions::{Filter, NewSession as StoredSession, Session};
+use crate::store::sessions::{Filter, NewSession as StoredSession, Session, SessionNotes};
 use axum::Json;
 use axum::body::Body;
 use axum::extract::State;
@@ -418,6 +418,43 @@ pub async fn stop_running(state: &AppState, user: i64, id: i64, target: &str) ->
         .audit(Some(user), "stop", Some(target), None)
         .await?;
     Ok(())
+}
+
+/// Write (or rewrite) a session's clinical notes: pain before and after (NRS 0-10), fatigue
+/// (0-10), why it ended early, free text. Audited with the old and the new notes.
+#[utoipa::path(put, path = "/sessions/{id}/notes", params(("id" = i64, Path, description = "The id")), tag = "sessions",
+    request_body = SessionNotes,
+    responses((status = 200, body = Session), (status = 403, body = Problem), (status = 404, body = Problem),
+              (status = 409, body = Problem), (status = 422, body = Problem)))]
+pub async fn notes(
+    State(state): State<AppState>,
+    me: Allowed<EditNotes>,
+    Id(id): Id,
+    ApiJson(body): ApiJson<SessionNotes>,
+) -> ApiResult<Json<Session>> {
+    let s = find(&state, id).await?;
+    for (field, v) in [
+        ("pain_before", body.pain_before),
+        ("pain_after", body.pain_after),
+        ("fatigue", body.fatigue),
+    ] {
+        if let Some(v) = v.filter(|&v| v > 10) {
+            return Err(ApiError::Invalid(format!("{field} must be 0-10, got {v}")));
+        }
+    }
+    if body.text.len() > 4000 {
+        return Err(ApiError::Invalid("text must be at most 4000 bytes".into()));
+    }
+    if body.stop_reason.as_ref().is_some_and(|r| r.len() > 1000) {
+        return Err(ApiError::Invalid(
+            "stop_reason must be at most 1000 bytes".into(),
+        ));
+    }
+    if matches!(s.status, Status::Scheduled | Status::Cancelled) {
+        return Err(not_in(&s, "run (notes are on a session that ran)"));
+    }
+    state.store.set_notes(id, &body, me.user.id).await?;
+    Ok(Json(find(&state, id).await?))
 }
 
 /// The CSV header: one column per field and joint.

@@ -60,6 +60,33 @@ pub struct Session {
     pub accepted_at: Option<String>,
     /// Who accepted it.
     pub accepted_by: Option<i64>,
+    /// The therapist's clinical notes, once written.
+    pub notes: Option<SessionNotes>,
+    /// What the record still lacks: `notes.stop_reason` when it ended early (an e-stop, a stop,
+    /// a fault, an interruption) and nobody has said why.
+    pub missing: Vec<String>,
+}
+
+/// A therapist's notes on a session.
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize, utoipa::ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct SessionNotes {
+    /// Pain before the session, NRS 0-10.
+    #[schema(minimum = 0, maximum = 10)]
+    pub pain_before: Option<u8>,
+    /// Pain after, NRS 0-10.
+    #[schema(minimum = 0, maximum = 10)]
+    pub pain_after: Option<u8>,
+    /// Fatigue after, 0-10.
+    #[schema(minimum = 0, maximum = 10)]
+    pub fatigue: Option<u8>,
+    /// Why it ended early (asked for when it did).
+    #[schema(max_length = 1000)]
+    pub stop_reason: Option<String>,
+    /// Free text (at most 4000 bytes).
+    #[schema(max_length = 4000)]
+    #[serde(default)]
+    pub text: String,
 }
 
 /// A session to schedule.
@@ -144,6 +171,7 @@ struct Row {
     result: Option<String>,
     accepted_at: Option<String>,
     accepted_by: Option<i64>,
+    notes: Option<String>,
 }
 
 fn decode<T: serde::de::DeserializeOwned>(s: &str) -> Result<T, Error> {
@@ -179,13 +207,35 @@ impl TryFrom<Row> for Session {
             result: r.result.as_deref().map(decode).transpose()?,
             accepted_at: r.accepted_at,
             accepted_by: r.accepted_by,
-        })
+            missing: Vec::new(),
+            notes: r.notes.as_deref().map(decode).transpose()?,
+        }
+        .with_missing())
+    }
+}
+
+impl Session {
+    /// Fill in `missing`: an early end without a reason in the notes.
+    fn with_missing(mut self) -> Self {
+        let early = matches!(
+            self.status,
+            Status::Stopped | Status::Faulted | Status::Interrupted
+        );
+        let said = self
+            .notes
+            .as_ref()
+            .and_then(|n| n.stop_reason.as_deref())
+            .is_some_and(|r| !r.trim().is_empty());
+        if early && !said {
+            self.missing = vec!["notes.stop_reason".to_owned()];
+        }
+        self
     }
 }
 
 const COLUMNS: &str = "id, patient_id, trajectory, controller, params, duration_s, bounds, \
     scheduled_for, status, reason, created_by, created_at, started_at, ended_at, metrics, \
-    timing, samples, dropped_samples, kind, assessment, result, accepted_at, accepted_by";
+    timing, samples, dropped_samples, kind, assessment, result, accepted_at, accepted_by, notes";
 
 impl Store {
     /// Schedule a session.
@@ -282,6 +332,40 @@ impl Store {
             .map(Session::try_from)
             .collect::<Result<_, _>>()?;
         Ok((items, total))
+    }
+
+    /// Replace a session's notes and audit the change (old and new), in one transaction;
+    /// false if there is no such session.
+    pub async fn set_notes(
+        &self,
+        id: i64,
+        notes: &SessionNotes,
+        user_id: i64,
+    ) -> Result<bool, Error> {
+        let mut tx = self.pool().begin_with("BEGIN IMMEDIATE").await?;
+        let old: Option<Option<String>> =
+            sqlx::query_scalar("SELECT notes FROM sessions WHERE id = ?")
+                .bind(id)
+                .fetch_optional(&mut *tx)
+                .await?;
+        let Some(old) = old else { return Ok(false) };
+        let new = json(notes);
+        sqlx::query("UPDATE sessions SET notes = ? WHERE id = ?")
+            .bind(&new)
+            .bind(id)
+            .execute(&mut *tx)
+            .await?;
+        sqlx::query(
+            "INSERT INTO audit (at, user_id, action, target, detail) VALUES (?, ?, 'notes', ?, ?)",
+        )
+        .bind(now())
+        .bind(user_id)
+        .bind(format!("session:{id}"))
+        .bind(format!("{} -> {new}", old.as_deref().unwrap_or("null")))
+        .execute(&mut *tx)
+        .await?;
+        tx.commit().await?;
+        Ok(true)
     }
 
     /// Move a scheduled session to a new time; false unless it was `scheduled`.

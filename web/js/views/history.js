@@ -38,11 +38,11 @@ export async function render(main, { parts, app }) {
   // its figures are not the exercise's (they are in the table below, marked by their status).
   const withMetrics = sessions.filter((s) => s.metrics && s.status === 'completed');
   const plots = [];
+  const left = sessions.filter((s) => s.metrics && s.status !== 'completed').length;
+  if (left) main.append(h('p.muted.trends-left-out', `${left} stopped, faulted or interrupted session${left === 1 ? ' is' : 's are'} left out of the trends.`));
   if (withMetrics.length) {
     const grid = h('div.plot-grid.trends');
-    const left = sessions.filter((s) => s.metrics && s.status !== 'completed').length;
-    main.append(h('h2', `Trends over ${withMetrics.length} completed session${withMetrics.length === 1 ? '' : 's'}`),
-      left ? h('p.muted', `${left} stopped, faulted or interrupted session${left === 1 ? ' is' : 's are'} left out of the trends.`) : null, grid);
+    main.append(h('h2', `Trends over ${withMetrics.length} completed session${withMetrics.length === 1 ? '' : 's'}`), grid);
     const x = withMetrics.map((_, i) => i + 1);
     for (const [key, title, unit] of [['rmse_deg', 'RMSE', '°'], ['e_m_deg', 'e_m (max |e| before 5 s)', '°'], ['t_s_s', 'Settling time t_s', 's']]) {
       const el = h('div.plot');

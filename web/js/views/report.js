@@ -1,7 +1,7 @@
 // The report after a session: the paper's table metrics per joint, the tracking and error plots
 // of the whole session (from samples.csv, decimated while streaming), the loop timing, the CSV.
-import { get, JOINTS } from '../api.js';
-import { h, num, fmtDateTime, statusBadge, trajName } from '../util.js';
+import { get, api, JOINTS } from '../api.js';
+import { h, num, fmtDateTime, statusBadge, trajName, problemBox, toast } from '../util.js';
 import { can } from '../roles.js';
 import { plot, COLORS, constant } from '../plot.js';
 
@@ -36,6 +36,8 @@ export async function render(main, { parts, app }) {
     h('dt', 'Ended'), h('dd', fmtDateTime(s.ended_at)),
     h('dt', 'Samples'), h('dd', `${s.samples.toLocaleString()} stored, ${s.dropped_samples} dropped`),
     h('dt', 'Bounds'), h('dd', `${s.bounds.target}: ${JOINTS.map((j) => `${j} ${s.bounds.theta_max_deg[j]}° / ${s.bounds.theta_v_max_deg_s[j]}°/s`).join(', ')}`)));
+
+  main.append(notesForm(s, app));
 
   if (s.metrics) {
     main.append(h('h2', 'Metrics'), h('table.list.metrics#metrics',
@@ -104,4 +106,42 @@ function draw(grid, s, c, plots) {
   grid.append(el);
   plots.push(plot(el, { title: 'ΔP (ū, bar)', yLabel: 'bar', height: 220,
     series: JOINTS.map((j) => ({ label: j, stroke: COLORS[j] })), data: [x, ...JOINTS.map((_, j) => c[ch('u_bar', j)])] }));
+}
+
+// The therapist's notes (PUT /sessions/{id}/notes): pain before and after (NRS 0-10), fatigue,
+// why it ended early (asked for when it did), free text.
+function notesForm(s, app) {
+  const n = s.notes || {};
+  const missing = (s.missing || []).includes('notes.stop_reason');
+  if (!can(app.user, 'editPatients')) {
+    return h('section.notes#notes', h('h2', 'Notes'),
+      s.notes ? h('p', `Pain ${n.pain_before ?? '—'} → ${n.pain_after ?? '—'} / 10 · fatigue ${n.fatigue ?? '—'} / 10. ${n.stop_reason ? `Ended early: ${n.stop_reason}. ` : ''}${n.text || ''}`) : h('p.muted', 'No notes.'),
+      missing ? h('p.warn', 'It ended early and nobody has said why.') : null);
+  }
+  const scale = (id, label, v) => h('label.inline', { for: id }, `${label} `,
+    h(`input#${id}`, { type: 'number', min: 0, max: 10, step: 1, value: v ?? '' }), ' / 10 ');
+  const problem = problemBox();
+  const text = h('textarea#notes-text', { rows: 2, 'aria-label': 'Notes' }, n.text || '');
+  const reason = h('input#notes-stop-reason', { type: 'text', value: n.stop_reason || '', 'aria-label': 'Why it ended early' });
+  const number = (id) => {
+    const v = document.getElementById(id).value.trim();
+    return v === '' ? null : Number(v);
+  };
+  const early = ['stopped', 'faulted', 'interrupted'].includes(s.status);
+  return h('section.notes#notes', h('h2', 'Notes'),
+    h('p', scale('notes-pain-before', 'Pain before', n.pain_before), scale('notes-pain-after', 'Pain after', n.pain_after),
+      scale('notes-fatigue', 'Fatigue', n.fatigue)),
+    early ? h('p', h('label', { for: 'notes-stop-reason' }, 'Why it ended early'), reason,
+      missing ? h('small.warn#stop-reason-missing', ' It ended early and nobody has said why yet.') : null) : null,
+    text, problem,
+    h('button.secondary#save-notes', { type: 'button', onclick: async () => {
+      problem.show(null);
+      const body = { pain_before: number('notes-pain-before'), pain_after: number('notes-pain-after'),
+        fatigue: number('notes-fatigue'), stop_reason: early && reason.value.trim() ? reason.value.trim() : null, text: text.value };
+      try {
+        await api('PUT', `/sessions/${s.id}/notes`, body);
+        toast('Notes saved');
+        document.getElementById('stop-reason-missing')?.remove();
+      } catch (e) { problem.show(e); }
+    } }, 'Save notes'));
 }
