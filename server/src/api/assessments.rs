@@ -11,7 +11,7 @@ use super::auth::CurrentUser;
 use super::error::{ApiError, ApiJson, ApiResult, Id, Problem};
 use super::patients::find as find_patient;
 use super::permissions::{Allowed, EditPatients, StartMotion, StopSessions};
-use super::sessions::{Page, Paging};
+use super::sessions::{Launch, Page, Paging};
 use crate::device::PatientTask;
 use crate::model::{
     HARDWARE_THETA_MAX_DEG, HARDWARE_THETA_V_MAX_DEG_S, Kind, PerJointF64, PerJointRange,
@@ -30,7 +30,6 @@ use carpal_control::controllers::{ControllerKind, Gains};
 use carpal_control::plant::PlantParams;
 use carpal_control::{JOINTS, Joint, PerJoint};
 use serde::{Deserialize, Serialize};
-use std::time::{Duration, Instant};
 use utoipa::{IntoParams, ToSchema};
 
 /// The longest an assessment may take (s).
@@ -312,18 +311,9 @@ pub async fn create(
             "a session or assessment is running; one runs at a time".into(),
         ));
     }
-    let storage = state.robot.storage.status();
-    if let Some(e) = &storage.error {
-        return Err(ApiError::Unavailable(format!(
-            "storage is failing ({e}); no assessment starts until it recovers"
-        )));
-    }
-    // The program starts from the posture it is built at: the wrist at rest (as a start waits
-    // for it, up to 5 s after a stop).
-    let t0 = Instant::now();
-    while !state.robot.status().at_rest() && t0.elapsed() < Duration::from_secs(5) {
-        tokio::time::sleep(Duration::from_millis(10)).await;
-    }
+    super::sessions::storage_takes(&state)?;
+    // The program starts from the posture it is built at: the wrist at rest.
+    state.robot.wait_for_rest().await;
     let start_deg = state.robot.status().theta_deg;
     let (gains, setup) = controller();
     let built = {
@@ -353,10 +343,7 @@ pub async fn create(
     let mut config = serde_json::to_value(&cfg).unwrap_or_default();
     // Where it started: every stroke starts and ends there, and the truths depend on it.
     config["start_deg"] = serde_json::json!(start_deg);
-    let params = serde_json::to_value(&gains)
-        .ok()
-        .and_then(|v| v.get("params").cloned())
-        .unwrap_or_default();
+    let params = plan::params_of(&gains);
     let record = state
         .store
         .create_assessment(
@@ -375,15 +362,6 @@ pub async fn create(
         )
         .await?;
     let aid = record.id;
-    if !state
-        .store
-        .transition(aid, Status::Scheduled, Status::Running)
-        .await?
-    {
-        return Err(ApiError::Conflict(format!(
-            "assessment {aid} was taken by another request"
-        )));
-    }
     let run = Box::new(Run {
         id: aid,
         controller: gains.build(setup),
@@ -397,24 +375,19 @@ pub async fn create(
             _ => PatientTask::Relaxed,
         },
     });
-    if let Err(why) = state.robot.start(run, None).await {
-        state
-            .store
-            .transition(aid, Status::Running, Status::Cancelled)
-            .await?;
+    let launch = Launch {
+        id: aid,
+        refused: Status::Cancelled,
+        user: me.user.id,
+        action: "assess",
+        target: format!("assessment:{aid}"),
+        detail: Some(which.kind().as_str()),
+    };
+    if !launch.go(&state, run, None).await? {
         return Err(ApiError::Conflict(format!(
-            "the robot did not start: {why}"
+            "assessment {aid} was taken by another request"
         )));
     }
-    state
-        .store
-        .audit(
-            Some(me.user.id),
-            "assess",
-            Some(&format!("assessment:{aid}")),
-            Some(which.kind().as_str()),
-        )
-        .await?;
     Ok((StatusCode::CREATED, Json(find(&state, aid).await?)))
 }
 

@@ -133,10 +133,7 @@ pub async fn create(
         Some(s) => parse_time("scheduled_for", s)?,
         None => crate::store::now(),
     };
-    let params = serde_json::to_value(&gains)
-        .ok()
-        .and_then(|v| v.get("params").cloned())
-        .unwrap_or_default();
+    let params = plan::params_of(&gains);
     let s = state
         .store
         .create_session(&StoredSession {
@@ -346,46 +343,93 @@ pub async fn start(
         task: crate::device::PatientTask::Exercise,
     });
     let metrics = plan::metrics_config(&s.bounds, s.duration_s, &trajectory);
-    // Storage: no motion the database cannot record.
-    let storage = state.robot.storage.status();
-    if let Some(e) = &storage.error {
-        return Err(ApiError::Unavailable(format!(
-            "storage is failing ({} chunks of samples wait for the database: {e}); \
-             no session starts until it recovers",
-            storage.pending_chunks
-        )));
-    }
+    storage_takes(&state)?;
     state
         .store
         .check_space(s.duration_s)
         .map_err(ApiError::InsufficientStorage)?;
-    // Claim the session first, so no second request can start it.
-    if !state
-        .store
-        .transition(id, Status::Scheduled, Status::Running)
-        .await?
-    {
+    let launch = Launch {
+        id,
+        refused: Status::Scheduled,
+        user: me.user.id,
+        action: "start",
+        target: format!("session:{id}"),
+        detail: None,
+    };
+    if !launch.go(&state, run, Some(metrics)).await? {
         return Err(not_in(&find(&state, id).await?, "scheduled"));
     }
-    if let Err(why) = state.robot.start(run, Some(metrics)).await {
+    Ok(Json(find(&state, id).await?))
+}
+
+/// Storage: no motion the database cannot record (503 while it refuses writes).
+pub fn storage_takes(state: &AppState) -> ApiResult<()> {
+    let storage = state.robot.storage.status();
+    match &storage.error {
+        None => Ok(()),
+        Some(e) => Err(ApiError::Unavailable(format!(
+            "storage is failing ({} chunks of samples wait for the database: {e}); \
+             no session or assessment starts until it recovers",
+            storage.pending_chunks
+        ))),
+    }
+}
+
+/// Starting a `scheduled` record on the robot: a session's start, an assessment's creation.
+pub struct Launch {
+    /// The record.
+    pub id: i64,
+    /// Where it goes back to if the robot refuses (`scheduled` for a session, which can be
+    /// started again; `cancelled` for an assessment, which cannot).
+    pub refused: Status,
+    /// Who, and the audit log's line for it.
+    pub user: i64,
+    /// The audit action.
+    pub action: &'static str,
+    /// The audit target (`session:7`).
+    pub target: String,
+    /// The audit detail.
+    pub detail: Option<&'static str>,
+}
+
+impl Launch {
+    /// Claim the record (`scheduled` → `running`, so no second request can start it), start
+    /// `run` on the robot (back to `refused`, a 409 with the reason, if it does not start) and
+    /// audit it. `Ok(false)`: another request had claimed it.
+    pub async fn go(
+        self,
+        state: &AppState,
+        run: Box<Run>,
+        metrics: Option<carpal_control::metrics::MetricsConfig>,
+    ) -> ApiResult<bool> {
+        let id = self.id;
+        if !state
+            .store
+            .transition(id, Status::Scheduled, Status::Running)
+            .await?
+        {
+            return Ok(false);
+        }
+        if let Err(why) = state.robot.start(run, metrics).await {
+            state
+                .store
+                .transition(id, Status::Running, self.refused)
+                .await?;
+            return Err(ApiError::Conflict(format!(
+                "the robot did not start: {why}"
+            )));
+        }
         state
             .store
-            .transition(id, Status::Running, Status::Scheduled)
+            .audit(
+                Some(self.user),
+                self.action,
+                Some(&self.target),
+                self.detail,
+            )
             .await?;
-        return Err(ApiError::Conflict(format!(
-            "the robot did not start: {why}"
-        )));
+        Ok(true)
     }
-    state
-        .store
-        .audit(
-            Some(me.user.id),
-            "start",
-            Some(&format!("session:{id}")),
-            None,
-        )
-        .await?;
-    Ok(Json(find(&state, id).await?))
 }
 
 /// Stop the running session: the robot to its safe state, the session ends `stopped`.

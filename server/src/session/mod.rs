@@ -153,23 +153,28 @@ impl Robot {
         self.send(ToControl::Reset)
     }
 
-    /// Start `run`; resolves once the thread has armed the robot, or with the reason it
-    /// refused.
-    pub async fn start(&self, run: Box<Run>, metrics: Option<MetricsConfig>) -> Result<(), String> {
-        let id = run.id;
-        // After a stop the vented wrist may still swing for a moment: give it up to 5 s to
-        // come to rest (the control thread refuses to start a moving wrist).
-        // While a session runs there is nothing to wait for: the thread refuses at once ("a
-        // session is already running"); the wrist is never at rest then (rest counts only in
-        // the safe state), and a 5 s wait let a fast session end first, on the virtual clock.
+    /// After a stop the vented wrist may still swing for a moment: wait up to 5 s for it to
+    /// come to rest (the control thread refuses to start a moving wrist, and an assessment
+    /// starts from the posture at rest). While a session runs there is nothing to wait for:
+    /// the thread refuses at once ("a session is already running"); the wrist is never at rest
+    /// then (rest counts only in the safe state), and a 5 s wait let a fast session end first,
+    /// on the virtual clock.
+    pub async fn wait_for_rest(&self) {
         let t0 = Instant::now();
         loop {
             let st = self.status();
             if st.session_id.is_some() || st.at_rest() || t0.elapsed() >= Duration::from_secs(5) {
-                break;
+                return;
             }
             tokio::time::sleep(Duration::from_millis(10)).await;
         }
+    }
+
+    /// Start `run`; resolves once the thread has armed the robot, or with the reason it
+    /// refused.
+    pub async fn start(&self, run: Box<Run>, metrics: Option<MetricsConfig>) -> Result<(), String> {
+        let id = run.id;
+        self.wait_for_rest().await;
         let (reply, rx) = oneshot::channel();
         {
             let mut p = self.pending.lock().unwrap_or_else(|p| p.into_inner());

@@ -234,6 +234,14 @@ pub fn gains(controller: &str, params: Option<&serde_json::Value>) -> Result<Gai
     Ok(g)
 }
 
+/// The controller's parameters as the record keeps them (the `params` of its serialised form).
+pub fn params_of(gains: &Gains) -> serde_json::Value {
+    serde_json::to_value(gains)
+        .ok()
+        .and_then(|v| v.get("params").cloned())
+        .unwrap_or_default()
+}
+
 /// The model the controllers are built for (the nominal robot).
 fn sim_config(bounds: &SessionBounds, duration_s: f64, trajectory: &Trajectory) -> SimConfig {
     SimConfig::new(
