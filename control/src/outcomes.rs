@@ -5,10 +5,10 @@
 
 use serde::{Deserialize, Serialize};
 
-const DEG: f64 = std::f64::consts::PI / 180.0;
-/// A joint is moving while |θ̇| is above this (deg/s): the control thread's own rest speed
-/// (`REST_SPEED_DEG_S`), 25× the 0.2 deg/s rate noise of the simulated IMU.
-pub const ACTIVE_SPEED_DEG_S: f64 = 5.0;
+/// A joint is moving while |θ̇| is above this (deg/s): 5× the 0.2 deg/s rate noise of the
+/// simulated IMU (a wrist at rest crosses it in about one period in a million), and below the
+/// paper's slowest exercise (Group 1 moves FE at about 2 deg/s once its first rise is over).
+pub const ACTIVE_SPEED_DEG_S: f64 = 1.0;
 /// Turning points of θd closer than this (deg) are wiggles, not repetitions.
 pub const MIN_EXCURSION_DEG: f64 = 5.0;
 /// A movement segment for SPARC lasts at least this long (s).
@@ -85,61 +85,42 @@ pub fn active_time_s(omega_deg_s: &[f64], dt_s: f64) -> Option<f64> {
     Some(n as f64 * dt_s)
 }
 
-/// What the robot's own share of D̂ is taken to be.
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub enum Baseline<'a> {
-    /// D̂₀ per period from an empty-handle run of the same exercise (deg/s²), as long as D̂.
-    EmptyRun(&'a [f64]),
-    /// One value (deg/s²), e.g. D̂ averaged at rest before the patient was strapped in.
-    Tare(f64),
-}
-
-/// Mean and peak resistance (N·m): the estimated patient torque against the motion.
+/// Mean and peak resistance (N·m): the patient's torque against the motion.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Resistance {
-    /// Mean of −sgn(θ̇)·T̂ over the moving periods (N·m).
+    /// Mean of −sgn(θ̇)·T over the moving periods (N·m); negative when the patient helped.
     pub mean_nm: f64,
-    /// Largest −sgn(θ̇)·T̂ over the moving periods (N·m).
+    /// The peak: the 95th percentile of −sgn(θ̇)·T over the moving periods (N·m). Not the
+    /// maximum, which an estimate's noise would set (docs/assessments.md).
     pub peak_nm: f64,
 }
 
-/// T̂ = J·(π/180)·(D̂ − D̂₀), and its part against the motion while moving (|θ̇| above
-/// [`ACTIVE_SPEED_DEG_S`]). None when nothing moved, the lengths differ or J is bad.
-pub fn resistance(
-    d_hat_deg_s2: &[f64],
-    omega_deg_s: &[f64],
-    baseline: Baseline<'_>,
-    inertia_kg_m2: f64,
-) -> Option<Resistance> {
-    if d_hat_deg_s2.len() != omega_deg_s.len()
-        || !(inertia_kg_m2.is_finite() && inertia_kg_m2 > 0.0)
-    {
+/// The percentile the peak resistance is.
+pub const PEAK_PERCENTILE: f64 = 0.95;
+
+/// The part of the patient torque `torque_nm` (N·m, per period, positive toward +θ: T̂ from
+/// [`crate::torque_sensor::estimate_nm`], or a simulation's truth) against the motion while
+/// moving (|θ̇| above [`ACTIVE_SPEED_DEG_S`]). None when nothing moved or the lengths differ.
+pub fn resistance(torque_nm: &[f64], omega_deg_s: &[f64]) -> Option<Resistance> {
+    if torque_nm.len() != omega_deg_s.len() {
         return None;
     }
-    if let Baseline::EmptyRun(b) = baseline
-        && b.len() != d_hat_deg_s2.len()
-    {
+    let mut r: Vec<f64> = torque_nm
+        .iter()
+        .zip(omega_deg_s)
+        .filter(|(_, w)| w.abs() > ACTIVE_SPEED_DEG_S)
+        .map(|(t, w)| -w.signum() * t)
+        .filter(|r| r.is_finite())
+        .collect();
+    if r.is_empty() {
         return None;
     }
-    let (mut sum, mut peak, mut n) = (0.0, f64::NEG_INFINITY, 0usize);
-    for (k, (&d, &w)) in d_hat_deg_s2.iter().zip(omega_deg_s).enumerate() {
-        if w.abs() <= ACTIVE_SPEED_DEG_S || !d.is_finite() {
-            continue;
-        }
-        let d0 = match baseline {
-            Baseline::EmptyRun(b) => b[k],
-            Baseline::Tare(t) => t,
-        };
-        let r = -w.signum() * inertia_kg_m2 * DEG * (d - d0);
-        if r.is_finite() {
-            sum += r;
-            peak = peak.max(r);
-            n += 1;
-        }
-    }
-    (n > 0).then(|| Resistance {
-        mean_nm: sum / n as f64,
-        peak_nm: peak,
+    let mean_nm = r.iter().sum::<f64>() / r.len() as f64;
+    let k = ((r.len() - 1) as f64 * PEAK_PERCENTILE).round() as usize;
+    let (_, peak, _) = r.select_nth_unstable_by(k, f64::total_cmp);
+    Some(Resistance {
+        mean_nm,
+        peak_nm: *peak,
     })
 }
 
@@ -259,7 +240,7 @@ pub struct JointOutcomes {
     pub active_time_s: Option<f64>,
     /// Median SPARC of the movement segments.
     pub sparc_median: Option<f64>,
-    /// Resistance against the motion (N·m), when a baseline was given.
+    /// Resistance against the motion (N·m), when a torque estimate was given.
     pub resistance: Option<Resistance>,
 }
 
@@ -269,14 +250,14 @@ pub fn joint_outcomes(
     theta_d_deg: &[f64],
     theta_deg: &[f64],
     omega_deg_s: &[f64],
-    d_hat: Option<(&[f64], Baseline<'_>, f64)>,
+    torque_nm: Option<&[f64]>,
 ) -> JointOutcomes {
     JointOutcomes {
         rom_reached_deg: rom_reached_deg(theta_deg),
         repetitions: repetitions(theta_d_deg),
         active_time_s: active_time_s(omega_deg_s, dt_s),
         sparc_median: sparc_median(omega_deg_s, dt_s),
-        resistance: d_hat.and_then(|(d, b, j)| resistance(d, omega_deg_s, b, j)),
+        resistance: torque_nm.and_then(|t| resistance(t, omega_deg_s)),
     }
 }
 
@@ -368,13 +349,7 @@ mod tests {
         for v in &w[1..] {
             th.push(th.last().unwrap() + v * DT);
         }
-        let o = joint_outcomes(
-            DT,
-            &th,
-            &th,
-            &w,
-            Some((&vec![0.0; w.len()], Baseline::Tare(0.0), 3e-3)),
-        );
+        let o = joint_outcomes(DT, &th, &th, &w, Some(&vec![0.0; w.len()]));
         let [lo, hi] = o.rom_reached_deg.unwrap();
         assert!(lo.abs() < 0.1 && (hi - 30.0).abs() < 0.1);
         assert_eq!(o.repetitions, Some(1));
@@ -393,16 +368,21 @@ mod tests {
 
     #[test]
     fn resistance_is_the_torque_against_the_motion() {
-        // D̂ − D̂₀ = −1000 deg/s² while moving +: T̂ = −J·π/180·1000, resisting.
-        let w = [10.0, 10.0, 0.0, -10.0];
-        let d = [-1000.0, -1000.0, 5e5, 1000.0];
-        let r = resistance(&d, &w, Baseline::EmptyRun(&[0.0; 4]), 3e-3).unwrap();
-        let want = 3e-3 * DEG * 1000.0;
-        assert!((r.mean_nm - want).abs() < 1e-12 && (r.peak_nm - want).abs() < 1e-12);
-        assert_eq!(resistance(&d, &[0.0; 4], Baseline::Tare(0.0), 3e-3), None);
-        assert_eq!(
-            resistance(&d, &w, Baseline::EmptyRun(&[0.0; 3]), 3e-3),
-            None
-        );
+        // T = −0.05 N·m while moving +: resisting; +0.05 while moving −: resisting too.
+        let w = [10.0, 10.0, 0.0, -10.0, -10.0];
+        let t = [-0.05, -0.05, 9.0, 0.05, 0.02];
+        let r = resistance(&t, &w).unwrap();
+        assert!((r.mean_nm - 0.17 / 4.0).abs() < 1e-12 && (r.peak_nm - 0.05).abs() < 1e-12);
+        // The peak is the 95th percentile: one spike in 100 periods does not set it.
+        let mut t = vec![-0.01; 100];
+        t[40] = -5.0;
+        t[41] = -0.2;
+        let r = resistance(&t, &[10.0; 100]).unwrap();
+        assert_eq!(r.peak_nm, 0.01);
+        // A helping torque is negative resistance.
+        let r = resistance(&[0.1, 0.1], &[10.0, 10.0]).unwrap();
+        assert_eq!((r.mean_nm, r.peak_nm), (-0.1, -0.1));
+        assert_eq!(resistance(&t, &[0.0; 5]), None);
+        assert_eq!(resistance(&t, &[1.0; 4]), None);
     }
 }

@@ -771,13 +771,20 @@ pub struct Plant {
 impl Plant {
     /// A robot at rest at θ = 0 with both muscles at P0.
     pub fn new(p: PlantParams, seed: u64) -> Self {
+        Plant::at_posture(p, seed, [0.0; JOINTS])
+    }
+
+    /// [`Plant::new`], but at rest at `theta_deg` (deg) instead of 0: a session starts where
+    /// the wrist rests, and an empty-handle replay of it must start there too.
+    pub fn at_posture(p: PlantParams, seed: u64, theta_deg: PerJoint<f64>) -> Self {
+        let theta = theta_deg.map(|t| t * DEG);
         let p0 = p.p0_bar();
         let delay_steps = (p.valve.delay_s / p.dt_s).round() as usize;
         let imu_latency_steps = (p.imu.latency_s / p.dt_s).round() as usize;
         let imu_every = ((p.imu.period_s / p.dt_s).round() as u64).max(1);
         let mut plant = Plant {
             p,
-            theta: [0.0; JOINTS],
+            theta,
             omega: [0.0; JOINTS],
             pa: p0,
             pb: p0,
@@ -785,7 +792,7 @@ impl Plant {
             hyst_b: p0.map(Hysteresis::new),
             delay_line: [[0.0; JOINTS]; MAX_DELAY_STEPS],
             delay_steps: delay_steps.min(MAX_DELAY_STEPS - 1),
-            imu_line: [([0.0; JOINTS], [0.0; JOINTS]); MAX_IMU_LATENCY_STEPS],
+            imu_line: [(theta, [0.0; JOINTS]); MAX_IMU_LATENCY_STEPS],
             imu_latency_steps: imu_latency_steps.min(MAX_IMU_LATENCY_STEPS - 1),
             imu_every,
             lag: if p.valve.tau_s > 0.0 {
@@ -1035,6 +1042,26 @@ mod tests {
         for _ in 0..n {
             p.step(&dp, &[0.0; JOINTS]);
         }
+    }
+
+    #[test]
+    fn a_plant_can_start_at_a_posture() {
+        let at = [-15.0, 5.0, 20.0];
+        let p = Plant::at_posture(PlantParams::nominal(), 3, at);
+        assert_eq!(
+            p.theta_deg().map(|t| (t * 1e9).round()),
+            at.map(|t| (t * 1e9).round())
+        );
+        let y = p.measure();
+        for j in 0..JOINTS {
+            assert!((y.theta_deg[j] - at[j]).abs() < 0.5, "{:?}", y.theta_deg);
+        }
+        // At 0 it is the plant `new` builds, noise and all.
+        let (a, b) = (
+            Plant::at_posture(PlantParams::nominal(), 3, [0.0; JOINTS]),
+            Plant::new(PlantParams::nominal(), 3),
+        );
+        assert_eq!(a.measure().theta_deg, b.measure().theta_deg);
     }
 
     #[test]

@@ -18,8 +18,10 @@
 //! ±[`MAX_LAG_S`].
 
 use crate::controllers::Gains;
-use crate::joint::{JOINTS, PerJoint};
+use crate::joint::{Controller, JOINTS, PerJoint, Reference};
+use crate::plant::{Plant, PlantParams};
 use crate::sim::{SimConfig, drive};
+use crate::trajectory::Disturbance;
 use serde::{Deserialize, Serialize};
 
 const DEG: f64 = std::f64::consts::PI / 180.0;
@@ -56,6 +58,8 @@ pub struct TorqueTraces {
     pub estimate_nm: PerJoint<Vec<f64>>,
     /// T per joint.
     pub truth_nm: PerJoint<Vec<f64>>,
+    /// The measured θ̇ per joint (deg/s), against which a torque resists.
+    pub omega_deg_s: PerJoint<Vec<f64>>,
 }
 
 /// Run `gains` on `cfg` (which must have a patient) with and without the patient and return
@@ -67,36 +71,96 @@ pub fn traces(cfg: &SimConfig, gains: &Gains) -> Result<TorqueTraces, String> {
     let setup = cfg.loop_setup();
     gains.validate_for(&setup)?;
     let n = cfg.steps();
-    let empty = SimConfig {
-        patient: None,
-        seed: cfg.seed.wrapping_add(EMPTY_RUN_SEED_OFFSET),
-        ..cfg.clone()
-    };
-    let mut d0: PerJoint<Vec<f64>> = std::array::from_fn(|_| Vec::with_capacity(n));
-    drive(&empty, &mut gains.build(setup), |p| {
-        for j in 0..JOINTS {
-            d0[j].push(p.c.d_hat_deg_s2[j]);
-        }
-    });
+    let d0 = empty_run(
+        &cfg.plant,
+        &mut gains.build(setup),
+        |t| cfg.trajectory.reference(t),
+        &cfg.disturbance,
+        [0.0; JOINTS],
+        n,
+        cfg.seed.wrapping_add(EMPTY_RUN_SEED_OFFSET),
+    );
     let inertia = cfg.plant.joints.map(|j| j.inertia_kg_m2);
-    let a = 1.0 - (-cfg.plant.dt_s / ESTIMATE_LPF_TAU_S).exp();
-    let mut filtered = [0.0f64; JOINTS];
-    let mut estimate_nm: PerJoint<Vec<f64>> = std::array::from_fn(|_| Vec::with_capacity(n));
+    let mut d_hat: PerJoint<Vec<f64>> = std::array::from_fn(|_| Vec::with_capacity(n));
     let mut truth_nm: PerJoint<Vec<f64>> = std::array::from_fn(|_| Vec::with_capacity(n));
+    let mut omega_deg_s: PerJoint<Vec<f64>> = std::array::from_fn(|_| Vec::with_capacity(n));
     drive(cfg, &mut gains.build(setup), |p| {
         let t = p.patient.total_nm();
         for j in 0..JOINTS {
-            let raw = inertia[j] * DEG * (p.c.d_hat_deg_s2[j] - d0[j][p.k]);
-            filtered[j] += a * (raw - filtered[j]);
-            estimate_nm[j].push(filtered[j]);
+            d_hat[j].push(p.c.d_hat_deg_s2[j]);
             truth_nm[j].push(t[j]);
+            omega_deg_s[j].push(p.y.omega_deg_s[j]);
         }
+    });
+    let estimate_nm = std::array::from_fn(|j| {
+        estimate_nm(&d_hat[j], &d0[j], inertia[j], cfg.plant.dt_s).unwrap_or_default()
     });
     Ok(TorqueTraces {
         dt_s: cfg.plant.dt_s,
         estimate_nm,
         truth_nm,
+        omega_deg_s,
     })
+}
+
+/// D̂ of the robot alone (deg/s², per joint and period): `controller` drives the model `plant`
+/// without a patient along `reference` (a function of session time, s) for `periods`, from
+/// rest at `start_deg`, under the external disturbance `disturbance`, with sensor noise from
+/// `seed`. Step 1 of the method above, on the model instead of the robot.
+pub fn empty_run(
+    plant: &PlantParams,
+    controller: &mut impl Controller,
+    reference: impl Fn(f64) -> Reference,
+    disturbance: &Disturbance,
+    start_deg: PerJoint<f64>,
+    periods: usize,
+    seed: u64,
+) -> PerJoint<Vec<f64>> {
+    let mut robot = Plant::at_posture(plant.without_builtin_patient(), seed, start_deg);
+    let dt = plant.dt_s;
+    let mut d0: PerJoint<Vec<f64>> = std::array::from_fn(|_| Vec::with_capacity(periods));
+    for k in 0..periods {
+        let t = k as f64 * dt;
+        let c = controller.step(&robot.measure(), &reference(t));
+        for j in 0..JOINTS {
+            d0[j].push(c.d_hat_deg_s2[j]);
+        }
+        robot.step(&c.dp_bar, &disturbance.d_l_bar(t));
+    }
+    d0
+}
+
+/// Step 3: T̂ = J·(π/180)·(D̂ − D̂₀) (N·m) per period, low-passed with
+/// [`ESTIMATE_LPF_TAU_S`]; `inertia_kg_m2` is J, `dt_s` the period. None when the traces differ
+/// in length or J or dt is bad.
+pub fn estimate_nm(
+    d_hat_deg_s2: &[f64],
+    d_hat_empty_deg_s2: &[f64],
+    inertia_kg_m2: f64,
+    dt_s: f64,
+) -> Option<Vec<f64>> {
+    if d_hat_deg_s2.len() != d_hat_empty_deg_s2.len()
+        || !(inertia_kg_m2.is_finite() && inertia_kg_m2 > 0.0)
+        || !(dt_s.is_finite() && dt_s > 0.0)
+    {
+        return None;
+    }
+    let a = 1.0 - (-dt_s / ESTIMATE_LPF_TAU_S).exp();
+    let mut filtered = 0.0;
+    Some(
+        d_hat_deg_s2
+            .iter()
+            .zip(d_hat_empty_deg_s2)
+            .map(|(d, d0)| {
+                let raw = inertia_kg_m2 * DEG * (d - d0);
+                // A non-finite D̂ (a faulted controller) does not poison what follows.
+                if raw.is_finite() {
+                    filtered += a * (raw - filtered);
+                }
+                filtered
+            })
+            .collect(),
+    )
 }
 
 /// Score T̂ against T per joint.
@@ -174,6 +238,7 @@ mod tests {
             dt_s: dt,
             estimate_nm: [est.clone(), est.clone(), vec![0.0; n]],
             truth_nm: [truth.clone(), truth.clone(), truth],
+            omega_deg_s: Default::default(),
         };
         let f = fit(&tr);
         assert!((f[0].lag_s - 0.05).abs() < 1.5e-3, "{:?}", f[0]);
@@ -181,5 +246,60 @@ mod tests {
         assert!(f[0].correlation < f[0].correlation_at_lag);
         assert!((f[0].true_rms_nm - 0.5f64.sqrt()).abs() < 0.01);
         assert_eq!(f[2].correlation, 0.0);
+    }
+
+    /// The session outcome's resistance (mean and peak of the torque against the motion) from
+    /// T̂ of an empty run on the model, against the same from the simulated patient's true
+    /// torque: the figure docs/assessments.md, "Session outcomes", reports.
+    #[test]
+    fn session_resistance_from_the_estimate_follows_the_patients() {
+        use crate::outcomes::resistance;
+        use crate::patient::PatientPreset;
+        use crate::trajectory::Trajectory;
+        let gains = Gains::default_for(crate::controllers::ControllerKind::DlfnnNtsmc);
+        let mut peaks: PerJoint<Vec<f64>> = Default::default();
+        for preset in [
+            PatientPreset::Healthy,
+            PatientPreset::StrokeMild,
+            PatientPreset::StrokeSpastic,
+        ] {
+            let cfg = SimConfig::new(
+                PlantParams::nominal(),
+                Trajectory::Group1,
+                20.0,
+                1,
+                crate::joint::Bounds::PAPER,
+            )
+            .with_patient(preset.params());
+            let tr = traces(&cfg, &gains).unwrap();
+            for j in 0..JOINTS {
+                let (est, w) = (&tr.estimate_nm[j], &tr.omega_deg_s[j]);
+                let Some(t) = resistance(&tr.truth_nm[j], w) else {
+                    continue;
+                };
+                let e = resistance(est, w).unwrap();
+                println!(
+                    "{} joint {j}: mean {:.4} (true {:.4}) N·m, peak {:.4} (true {:.4}) N·m",
+                    preset.name(),
+                    e.mean_nm,
+                    t.mean_nm,
+                    e.peak_nm,
+                    t.peak_nm
+                );
+                // Within 20 % of the truth, or 0.025 N·m where the truth is that small.
+                for (est, truth) in [(e.mean_nm, t.mean_nm), (e.peak_nm, t.peak_nm)] {
+                    let tol = (0.2 * truth.abs()).max(0.025);
+                    assert!(
+                        (est - truth).abs() <= tol,
+                        "{} joint {j}: {est} against {truth}",
+                        preset.name()
+                    );
+                }
+                peaks[j].push(e.peak_nm);
+            }
+        }
+        // FE's peak resistance sets both stroke presets above the healthy one (stroke-mild and
+        // stroke-spastic are within 4 % of each other in truth: their order is not asserted).
+        assert!(peaks[0][0] < peaks[0][1].min(peaks[0][2]), "{peaks:?}");
     }
 }
