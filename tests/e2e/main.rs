@@ -10,6 +10,7 @@ mod estop;
 mod lab;
 mod login_flood;
 mod notes;
+mod outcomes;
 mod range;
 mod same_origin;
 mod sessions;

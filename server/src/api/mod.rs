@@ -106,6 +106,7 @@ pub fn api() -> (Router<AppState>, serde_json::Value) {
         .routes(routes!(patients::get, patients::patch, patients::delete))
         .routes(routes!(patients::history))
         .routes(routes!(patients::range_history))
+        .routes(routes!(patients::progress))
         .routes(routes!(assessments::create, assessments::list))
         .routes(routes!(assessments::get))
         .routes(routes!(assessments::stop))

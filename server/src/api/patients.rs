@@ -250,3 +250,137 @@ pub async fn range_history(
     find(&state, id).await?;
     Ok(Json(state.store.range_history(id).await?))
 }
+
+/// A patient's progress: the series of session outcomes and assessment results over dates,
+/// oldest first (`GET /patients/{id}/progress`).
+#[derive(serde::Serialize, ToSchema)]
+pub struct Progress {
+    /// Whose.
+    pub patient_id: i64,
+    /// Every exercise session that ran and ended. `outcomes` is null for one that did not
+    /// complete (a stop, an e-stop, a fault, an interruption): plot the completed ones, or
+    /// mark the others.
+    pub sessions: Vec<SessionPoint>,
+    /// Every assessment that ran and ended; `complete` false for a partial one.
+    pub assessments: Vec<AssessmentPoint>,
+}
+
+/// One exercise session in a patient's progress.
+#[derive(serde::Serialize, ToSchema)]
+pub struct SessionPoint {
+    /// The session (`GET /sessions/{id}`).
+    pub session_id: i64,
+    /// Started (RFC 3339).
+    pub started_at: String,
+    /// How it ended.
+    pub status: crate::model::Status,
+    /// The trajectory's kind (`group1`, `min-jerk`, …).
+    pub trajectory_kind: String,
+    /// Planned length (s).
+    pub duration_s: f64,
+    /// Per joint (FE, AA, PS): `rom_reached_deg` [min, max], `repetitions`, `active_time_s`,
+    /// `sparc_median`, `resistance` {`mean_nm`, `peak_nm`}; each null when it could not be
+    /// computed (docs/assessments.md, "Session outcomes"). Null unless completed.
+    #[schema(value_type = Option<Object>)]
+    pub outcomes: Option<serde_json::Value>,
+    /// Pain before, NRS 0-10, from the notes.
+    pub pain_before: Option<u8>,
+    /// Pain after, NRS 0-10.
+    pub pain_after: Option<u8>,
+    /// Fatigue after, 0-10.
+    pub fatigue: Option<u8>,
+}
+
+/// One assessment in a patient's progress.
+#[derive(serde::Serialize, ToSchema)]
+pub struct AssessmentPoint {
+    /// The assessment (`GET /assessments/{id}`).
+    pub assessment_id: i64,
+    /// Which.
+    pub kind: crate::model::Kind,
+    /// Started (RFC 3339).
+    pub started_at: String,
+    /// How it ended.
+    pub status: crate::model::Status,
+    /// False for a partial result (it was stopped); null without a result.
+    pub complete: Option<bool>,
+    /// When its suggestion became the safe range, if it did.
+    pub accepted_at: Option<String>,
+    /// Per joint (FE, AA, PS; null where not assessed): `rom_deg` [min, max],
+    /// `spasticity_index_nm_per_deg_s` and `catch_angle_deg` [toward min, toward max].
+    #[schema(value_type = Object)]
+    pub joints: serde_json::Value,
+}
+
+impl AssessmentPoint {
+    fn of(s: Session) -> Self {
+        let result = s.result.unwrap_or_default();
+        let mut joints = serde_json::Map::new();
+        for j in carpal_control::Joint::ALL {
+            let r = &result["joints"][j.name()];
+            let v = if r.is_object() {
+                serde_json::json!({
+                    "rom_deg": r["rom_deg"],
+                    "spasticity_index_nm_per_deg_s": r["spasticity_index_nm_per_deg_s"],
+                    "catch_angle_deg": r["catch_angle_deg"],
+                })
+            } else {
+                serde_json::Value::Null
+            };
+            joints.insert(j.name().to_owned(), v);
+        }
+        AssessmentPoint {
+            assessment_id: s.id,
+            kind: s.kind,
+            started_at: s.started_at.unwrap_or_default(),
+            status: s.status,
+            complete: result["complete"].as_bool(),
+            accepted_at: s.accepted_at,
+            joints: joints.into(),
+        }
+    }
+}
+
+impl SessionPoint {
+    fn of(s: Session) -> Self {
+        let notes = s.notes.as_ref();
+        SessionPoint {
+            session_id: s.id,
+            started_at: s.started_at.clone().unwrap_or_default(),
+            status: s.status,
+            trajectory_kind: crate::session::plan::trajectory(&s.trajectory)
+                .map_or("", |t| t.name())
+                .to_owned(),
+            duration_s: s.duration_s,
+            pain_before: notes.and_then(|n| n.pain_before),
+            pain_after: notes.and_then(|n| n.pain_after),
+            fatigue: notes.and_then(|n| n.fatigue),
+            outcomes: s.outcomes,
+        }
+    }
+}
+
+/// A patient's progress over dates: the outcomes of each exercise session and the results of
+/// each assessment, oldest first, for the dashboard's trends and for researchers.
+#[utoipa::path(get, path = "/patients/{id}/progress", tag = "patients", params(("id" = i64, Path, description = "The id")),
+    responses((status = 200, body = Progress), (status = 404, body = Problem)))]
+pub async fn progress(
+    State(state): State<AppState>,
+    _me: CurrentUser,
+    Id(id): Id,
+) -> ApiResult<Json<Progress>> {
+    find(&state, id).await?;
+    let (mut sessions, mut assessments) = (Vec::new(), Vec::new());
+    for s in state.store.ended_records(id).await? {
+        if s.kind == crate::model::Kind::Exercise {
+            sessions.push(SessionPoint::of(s));
+        } else {
+            assessments.push(AssessmentPoint::of(s));
+        }
+    }
+    Ok(Json(Progress {
+        patient_id: id,
+        sessions,
+        assessments,
+    }))
+}

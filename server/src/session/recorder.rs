@@ -13,7 +13,7 @@ use crate::store::Store;
 use crate::store::samples::{CHUNK, decode};
 use axum::extract::ws::Utf8Bytes;
 use carpal_control::metrics::{JointTrace, MetricsConfig, joint_metrics};
-use carpal_control::{JOINTS, Joint};
+use carpal_control::{JOINTS, Joint, PerJoint};
 use rtrb::Consumer;
 use serde_json::json;
 use std::sync::Arc;
@@ -46,6 +46,8 @@ struct Recording {
     lost: i64,
     writer: SessionWriter,
     frame: Vec<Sample>,
+    /// The first sample's θ (deg): where the wrist rested when the session started.
+    start_deg: Option<PerJoint<f64>>,
 }
 
 impl Recording {
@@ -91,6 +93,7 @@ async fn drain_samples(robot: &Robot, inputs: &mut Inputs, current: &mut Option<
             Err(_) => return,
         }
         let Ok(s) = inputs.samples.pop() else { return };
+        rec.start_deg.get_or_insert(s.theta_deg);
         rec.received += 1;
         rec.chunk.push(s);
         if live {
@@ -198,6 +201,7 @@ async fn handle(robot: &Arc<Robot>, store: &Store, ev: Event, current: &mut Opti
                 lost: 0,
                 writer: SessionWriter::spawn(robot.clone(), store.clone(), id),
                 frame: Vec::with_capacity(FRAME_SAMPLES),
+                start_deg: None,
             });
             let _ = reply.send(Ok(()));
             notify(
@@ -227,13 +231,21 @@ async fn handle(robot: &Arc<Robot>, store: &Store, ev: Event, current: &mut Opti
             if matches!(status, Status::Faulted) || matches!(end, End::EStopped) {
                 robot.set_fault(reason.clone());
             }
+            let result = assessment_result(&run);
+            // Outcomes are a completed exercise's only (issue 13: an aborted session reports
+            // null, never a figure of the part it ran).
+            let replay = match (status, rec.start_deg) {
+                (Status::Completed, Some(at)) => super::outcomes::Replay::of(run, at),
+                _ => None,
+            };
             rec.writer.end(writer::End {
                 status,
                 reason,
                 dropped_samples: dropped_samples as i64 + rec.lost,
                 timing,
                 metrics: rec.metrics,
-                result: assessment_result(&run),
+                result,
+                replay,
             });
         }
         Event::Tripped(f) => {
@@ -289,22 +301,26 @@ fn outcome(robot: &Robot, rec: &Recording, end: End) -> (Status, Option<String>)
     }
 }
 
-/// The `carpal simulate` metrics per joint of session `id` (`stored` samples), from the stored
-/// samples (one joint at a time, to keep memory at one joint's trace).
-pub async fn session_metrics(
+/// What the writer computes from a session's stored samples: the `carpal simulate` metrics per
+/// joint, and when `outcomes` is given the clinical outcomes, their resistance from the robot's
+/// share of D̂ that a [`super::outcomes::Replay`] found (null without it). One joint's signals
+/// at a time are read, to keep memory at one joint's trace.
+pub async fn session_summary(
     store: &Store,
     id: i64,
     stored: i64,
     config: &MetricsConfig,
-) -> Result<Option<serde_json::Value>, crate::store::Error> {
+    outcomes: Option<Option<&PerJoint<Vec<f64>>>>,
+) -> Result<(Option<serde_json::Value>, Option<serde_json::Value>), crate::store::Error> {
     if stored == 0 {
-        return Ok(None);
+        return Ok((None, None));
     }
     let mut per = Vec::with_capacity(JOINTS);
+    let mut per_outcomes = Vec::with_capacity(JOINTS);
     for joint in Joint::ALL {
         let j = joint.index();
         let n = stored as usize;
-        let mut cols: [Vec<f64>; 5] = std::array::from_fn(|_| Vec::with_capacity(n));
+        let mut cols: [Vec<f64>; 7] = std::array::from_fn(|_| Vec::with_capacity(n));
         let mut seq = 0;
         loop {
             let chunks = store.chunks(id, seq, 32).await?;
@@ -318,13 +334,15 @@ pub async fn session_metrics(
                         s.theta_deg[j],
                         s.omega_deg_s[j],
                         s.u_bar[j],
+                        s.theta_d_deg[j],
+                        s.d_hat_deg_s2[j],
                     ]) {
                         col.push(x);
                     }
                 }
             }
         }
-        let [e1, e2, th, om, u] = &cols;
+        let [e1, e2, th, om, u, th_d, d_hat] = &cols;
         per.push(joint_metrics(
             config,
             &JointTrace {
@@ -336,6 +354,16 @@ pub async fn session_metrics(
                 u_bar: u,
             },
         ));
+        if let Some(share) = outcomes {
+            let signals = super::outcomes::JointSignals {
+                theta_d_deg: th_d,
+                theta_deg: th,
+                omega_deg_s: om,
+                d_hat_deg_s2: d_hat,
+            };
+            let share = share.map(|s| s[j].as_slice());
+            per_outcomes.push(super::outcomes::joint(j, &signals, share));
+        }
     }
     let by_joint = ByJoint {
         FE: per[0],
@@ -344,7 +372,10 @@ pub async fn session_metrics(
     };
     let mut v = serde_json::to_value(by_joint).unwrap_or_default();
     uncovered_to_null(&mut v, stored as f64 * config.dt_s, config);
-    Ok(Some(v))
+    let outcomes = <[serde_json::Value; JOINTS]>::try_from(per_outcomes)
+        .ok()
+        .map(super::outcomes::by_joint);
+    Ok((Some(v), outcomes))
 }
 
 /// A metric whose window the record does not cover is null, never 0 (issue 13: an e-stopped
@@ -385,7 +416,7 @@ pub async fn complete_interrupted(store: Store, ids: Vec<i64>) {
                 return Ok(());
             };
             let config = super::plan::metrics_config(&s.bounds, s.duration_s, &trajectory);
-            if let Some(m) = session_metrics(&store, id, s.samples, &config).await? {
+            if let (Some(m), _) = session_summary(&store, id, s.samples, &config, None).await? {
                 store.set_interrupted_metrics(id, &m).await?;
             }
             Ok::<(), crate::store::Error>(())

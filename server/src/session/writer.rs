@@ -126,6 +126,8 @@ pub struct End {
     pub metrics: Option<MetricsConfig>,
     /// An assessment's result.
     pub result: Option<serde_json::Value>,
+    /// A completed exercise's replay on the model, for its outcomes.
+    pub replay: Option<super::outcomes::Replay>,
 }
 
 enum Job {
@@ -260,20 +262,44 @@ async fn finish(
     stored: i64,
     end: End,
 ) {
-    let metrics = match &end.metrics {
-        None => None,
-        Some(config) => match super::recorder::session_metrics(store, id, stored, config).await {
-            Ok(m) => m,
-            Err(e) => {
-                tracing::error!(session = id, "cannot compute metrics: {e}");
-                None
+    let (metrics, outcomes) = match &end.metrics {
+        None => (None, None),
+        Some(config) => {
+            let outcomes = end.replay.is_some();
+            // The robot's share of D̂, by a replay of the session on the model: only for a
+            // record with no gap, which the replay's periods line up with. CPU-bound (about
+            // 1.3 ms per second of session in release, docs/assessments.md): off the runtime.
+            let share = match end.replay {
+                Some(replay) if end.dropped_samples == 0 => {
+                    let periods = stored as usize;
+                    tokio::task::spawn_blocking(move || replay.robot_share(periods))
+                        .await
+                        .inspect_err(|e| tracing::error!(session = id, "the replay failed: {e}"))
+                        .ok()
+                }
+                _ => None,
+            };
+            let summary = super::recorder::session_summary(
+                store,
+                id,
+                stored,
+                config,
+                outcomes.then_some(share.as_ref()),
+            );
+            match summary.await {
+                Ok(m) => m,
+                Err(e) => {
+                    tracing::error!(session = id, "cannot compute metrics: {e}");
+                    (None, None)
+                }
             }
-        },
+        }
     };
     let f = Finish {
         status: end.status,
         reason: end.reason.as_deref(),
         metrics,
+        outcomes,
         timing: Some(end.timing),
         samples: stored,
         dropped_samples: end.dropped_samples,

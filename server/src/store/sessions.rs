@@ -42,6 +42,10 @@ pub struct Session {
     /// Per-joint metrics (keyed FE, AA, PS) once it ended with samples.
     #[schema(value_type = Option<Object>)]
     pub metrics: Option<serde_json::Value>,
+    /// Clinical outcomes per joint (keyed FE, AA, PS) once an exercise completed; null when it
+    /// did not (docs/assessments.md, "Session outcomes").
+    #[schema(value_type = Option<Object>)]
+    pub outcomes: Option<serde_json::Value>,
     /// The control loop's timing while it ran.
     pub timing: Option<LoopTiming>,
     /// Samples stored.
@@ -117,6 +121,8 @@ pub struct Finish<'a> {
     pub reason: Option<&'a str>,
     /// Metrics JSON, if computed.
     pub metrics: Option<serde_json::Value>,
+    /// Outcomes JSON, if computed.
+    pub outcomes: Option<serde_json::Value>,
     /// Loop timing.
     pub timing: Option<LoopTiming>,
     /// Samples stored.
@@ -163,6 +169,7 @@ struct Row {
     started_at: Option<String>,
     ended_at: Option<String>,
     metrics: Option<String>,
+    outcomes: Option<String>,
     timing: Option<String>,
     samples: i64,
     dropped_samples: i64,
@@ -198,6 +205,7 @@ impl TryFrom<Row> for Session {
             started_at: r.started_at,
             ended_at: r.ended_at,
             metrics: r.metrics.as_deref().map(decode).transpose()?,
+            outcomes: r.outcomes.as_deref().map(decode).transpose()?,
             timing: r.timing.as_deref().map(decode).transpose()?,
             samples: r.samples,
             dropped_samples: r.dropped_samples,
@@ -235,7 +243,8 @@ impl Session {
 
 const COLUMNS: &str = "id, patient_id, trajectory, controller, params, duration_s, bounds, \
     scheduled_for, status, reason, created_by, created_at, started_at, ended_at, metrics, \
-    timing, samples, dropped_samples, kind, assessment, result, accepted_at, accepted_by, notes";
+    outcomes, timing, samples, dropped_samples, kind, assessment, result, accepted_at, accepted_by, \
+    notes";
 
 impl Store {
     /// Schedule a session.
@@ -334,6 +343,20 @@ impl Store {
         Ok((items, total))
     }
 
+    /// Every record of patient `patient_id` that ran and ended (exercises and assessments),
+    /// oldest first: the series `GET /patients/{id}/progress` gives.
+    pub async fn ended_records(&self, patient_id: i64) -> Result<Vec<Session>, Error> {
+        let rows: Vec<Row> = sqlx::query_as(&format!(
+            "SELECT {COLUMNS} FROM sessions WHERE patient_id = ? AND started_at IS NOT NULL \
+             AND status IN ('completed', 'stopped', 'faulted', 'interrupted') \
+             ORDER BY started_at, id"
+        ))
+        .bind(patient_id)
+        .fetch_all(self.pool())
+        .await?;
+        rows.into_iter().map(Session::try_from).collect()
+    }
+
     /// Replace a session's notes and audit the change (old and new), in one transaction;
     /// false if there is no such session.
     pub async fn set_notes(
@@ -405,12 +428,14 @@ impl Store {
     /// a start-up repair must not flip back to `completed`).
     pub async fn finish_session(&self, id: i64, f: &Finish<'_>) -> Result<bool, Error> {
         let n = sqlx::query(
-            "UPDATE sessions SET status = ?, reason = ?, metrics = ?, timing = ?, samples = ?, \
-             dropped_samples = ?, ended_at = ?, result = ? WHERE id = ? AND status = 'running'",
+            "UPDATE sessions SET status = ?, reason = ?, metrics = ?, outcomes = ?, timing = ?, \
+             samples = ?, dropped_samples = ?, ended_at = ?, result = ? \
+             WHERE id = ? AND status = 'running'",
         )
         .bind(f.status.as_str())
         .bind(f.reason)
         .bind(f.metrics.as_ref().map(json))
+        .bind(f.outcomes.as_ref().map(json))
         .bind(f.timing.as_ref().map(json))
         .bind(f.samples)
         .bind(f.dropped_samples)
@@ -497,6 +522,7 @@ mod tests {
             status: Status::Completed,
             reason: None,
             metrics: None,
+            outcomes: None,
             timing: None,
             samples: 5,
             dropped_samples: 0,
