@@ -449,3 +449,43 @@ fn bad_assessment_requests_are_refused_and_change_nothing() {
     // An assessment is not started through the sessions' start, nor found as an exercise.
     app.get("/assessments/1", Some(&admin)).problem(404);
 }
+
+#[test]
+fn the_device_shows_what_a_running_assessment_is_doing() {
+    let (app, _dir, admin, patient) = server(PatientPreset::Healthy, 1);
+    let idle = app.get("/device", Some(&admin)).expect(200);
+    assert_eq!(idle["assessment_phase"], Value::Null);
+    let a = app
+        .post(
+            &format!("/patients/{patient}/assessments"),
+            Some(&admin),
+            &json!({"kind": "passive-rom", "joints": ["FE", "AA"]}),
+        )
+        .expect(201);
+    let id = a["id"].as_i64().unwrap();
+    let mut seen = std::collections::BTreeSet::new();
+    let t0 = std::time::Instant::now();
+    loop {
+        let d = app.get("/device", Some(&admin)).expect(200);
+        if d["session_id"] != json!(id) {
+            break;
+        }
+        let p = &d["assessment_phase"];
+        assert!(p.is_object(), "a running assessment has a phase: {d}");
+        if p["stage"] == "measuring" {
+            assert_eq!(p["speed_deg_s"], 5.0, "{p}");
+            seen.insert((
+                p["joint"].as_str().unwrap().to_owned(),
+                p["toward"].as_str().unwrap().to_owned(),
+            ));
+        }
+        assert!(t0.elapsed().as_secs() < 120, "still running: {d}");
+        std::thread::sleep(std::time::Duration::from_millis(5));
+    }
+    assert_eq!(wait(&app, &admin, id)["status"], "completed");
+    // Each joint and direction was seen measuring (the stroke takes seconds of robot time).
+    assert!(seen.contains(&("FE".into(), "min".into())), "{seen:?}");
+    assert!(seen.iter().any(|(j, _)| j == "AA"), "{seen:?}");
+    let after = app.get("/device", Some(&admin)).expect(200);
+    assert_eq!(after["assessment_phase"], Value::Null, "{after}");
+}

@@ -45,6 +45,44 @@ pub struct DeviceInfo {
     /// When the control thread last commanded the safe state for an e-stop (CLOCK_MONOTONIC,
     /// ns), if it has.
     pub last_estop_at_ns: Option<u64>,
+    /// What the running assessment is doing; null unless one runs.
+    pub assessment_phase: Option<AssessmentPhase>,
+}
+
+/// A running assessment's phase, as the control thread last published it.
+#[derive(Serialize, ToSchema)]
+pub struct AssessmentPhase {
+    /// `returning` (to a stroke's start, or to the start at the end), `holding` (resting
+    /// before a stroke), `measuring` (a stroke or a stretch), `free` (active ROM: the patient
+    /// moves) or `done`.
+    pub stage: &'static str,
+    /// The joint being assessed (null in active ROM, which takes all at once).
+    pub joint: Option<&'static str>,
+    /// `min` or `max`: which way the stroke goes (null in active ROM).
+    pub toward: Option<&'static str>,
+    /// The repeat, from 1.
+    pub repeat: usize,
+    /// The stroke's or stretch's speed (deg/s).
+    pub speed_deg_s: Option<f64>,
+}
+
+impl From<carpal_control::assessment::Phase> for AssessmentPhase {
+    fn from(p: carpal_control::assessment::Phase) -> Self {
+        use carpal_control::assessment::Stage;
+        AssessmentPhase {
+            stage: match p.stage {
+                Stage::Returning => "returning",
+                Stage::Holding => "holding",
+                Stage::Measuring => "measuring",
+                Stage::Free => "free",
+                Stage::Done => "done",
+            },
+            joint: p.joint.map(|j| j.name()),
+            toward: p.direction.map(|d| if d == 0 { "min" } else { "max" }),
+            repeat: p.repeat + 1,
+            speed_deg_s: p.speed_deg_s,
+        }
+    }
 }
 
 /// The serial link's counters.
@@ -82,6 +120,7 @@ pub fn info(state: &AppState) -> DeviceInfo {
         },
         storage: state.robot.storage.status(),
         last_estop_at_ns: Some(state.robot.last_estop_ns()).filter(|&t| t > 0),
+        assessment_phase: s.assessment_phase.map(AssessmentPhase::from),
     }
 }
 

@@ -15,7 +15,8 @@ use super::histogram::Histogram;
 use super::supervisor::{Fault, Supervisor, SupervisorLimits, TimingLimits};
 use crate::device::{Device, PatientTask};
 use crate::model::LoopTiming;
-use carpal_control::assessment::{Program, ProgramStep};
+use carpal_control::Joint;
+use carpal_control::assessment::{Phase, Program, ProgramStep, Stage};
 use carpal_control::controllers::AnyController;
 use carpal_control::trajectory::{Disturbance, Trajectory};
 use carpal_control::{Command, Controller, JOINTS, PerJoint, Reference};
@@ -202,6 +203,47 @@ pub struct LiveStatus {
     omega_bits: [AtomicU64; JOINTS],
     /// The device link's counters: measurements, lost, rejected, reconnects.
     link: [AtomicU64; 4],
+    /// The running assessment's phase, packed ([`pack_phase`]); 0 when none runs.
+    phase: AtomicU64,
+}
+
+/// An assessment's [`Phase`] in one word, so the control thread publishes it with one store:
+/// byte 0 the stage + 1 (0: no assessment), byte 1 the joint, byte 2 the direction (0xff for
+/// none), byte 3 the repeat (saturating), the high half the speed as f32 bits (NaN for none).
+fn pack_phase(p: &Phase) -> u64 {
+    let stage = match p.stage {
+        Stage::Returning => 1u64,
+        Stage::Holding => 2,
+        Stage::Measuring => 3,
+        Stage::Free => 4,
+        Stage::Done => 5,
+    };
+    let joint = p.joint.map_or(0xff, |j| j.index() as u64);
+    let dir = p.direction.map_or(0xff, |d| d.min(0xfe) as u64);
+    let repeat = p.repeat.min(0xff) as u64;
+    let speed = p.speed_deg_s.map_or(f32::NAN, |v| v as f32).to_bits() as u64;
+    stage | joint << 8 | dir << 16 | repeat << 24 | speed << 32
+}
+
+/// The inverse of [`pack_phase`]; None for 0.
+fn unpack_phase(w: u64) -> Option<Phase> {
+    let stage = match w & 0xff {
+        1 => Stage::Returning,
+        2 => Stage::Holding,
+        3 => Stage::Measuring,
+        4 => Stage::Free,
+        5 => Stage::Done,
+        _ => return None,
+    };
+    let byte = |n: u32| ((w >> n) & 0xff) as usize;
+    let speed = f32::from_bits((w >> 32) as u32);
+    Some(Phase {
+        stage,
+        joint: Joint::ALL.get(byte(8)).copied(),
+        direction: (byte(16) != 0xff).then(|| byte(16)),
+        repeat: byte(24),
+        speed_deg_s: speed.is_finite().then_some(speed as f64),
+    })
 }
 
 /// A session starts only with the wrist at rest: every |θ̇| below this (deg/s) ...
@@ -271,6 +313,8 @@ pub struct StatusSnapshot {
     pub rest_periods: u32,
     /// The device link's counters, refreshed every second.
     pub link: crate::device::LinkCounters,
+    /// The running assessment's phase (its speed to f32 precision).
+    pub assessment_phase: Option<Phase>,
 }
 
 impl StatusSnapshot {
@@ -315,6 +359,8 @@ impl LiveStatus {
                 f64::from_bits(self.omega_bits[j].load(Ordering::Relaxed))
             }),
             rest_periods: self.rest_periods.load(Ordering::Relaxed),
+            assessment_phase: unpack_phase(self.phase.load(Ordering::Relaxed))
+                .filter(|_| state == ThreadState::Running),
         }
     }
 
@@ -689,26 +735,32 @@ impl ControlThread {
                 let r = self.approach.apply(t_s, t.reference(t_s));
                 (r, run.controller.step(&y, &r))
             }
-            Motion::Assessment(p) => match p.step(t_s, &y, &self.last_command) {
-                ProgramStep::Track(r) => (r, run.controller.step(&y, &r)),
-                // Transparent (active ROM): the program's command as it is; the record's θd
-                // is where the wrist is, as nothing is asked of it.
-                ProgramStep::Command(dp_bar) => (
-                    Reference {
-                        theta_deg: y.theta_deg,
-                        omega_deg_s: y.omega_deg_s,
-                        accel_deg_s2: [0.0; JOINTS],
-                    },
-                    Command {
-                        dp_bar,
-                        ..Command::default()
-                    },
-                ),
-                ProgramStep::Done => {
-                    let _ = self.device.safe_state();
-                    return self.end(End::Completed);
+            Motion::Assessment(p) => {
+                let step = p.step(t_s, &y, &self.last_command);
+                self.live
+                    .phase
+                    .store(pack_phase(&p.phase()), Ordering::Relaxed);
+                match step {
+                    ProgramStep::Track(r) => (r, run.controller.step(&y, &r)),
+                    // Transparent (active ROM): the program's command as it is; the record's
+                    // θd is where the wrist is, as nothing is asked of it.
+                    ProgramStep::Command(dp_bar) => (
+                        Reference {
+                            theta_deg: y.theta_deg,
+                            omega_deg_s: y.omega_deg_s,
+                            accel_deg_s2: [0.0; JOINTS],
+                        },
+                        Command {
+                            dp_bar,
+                            ..Command::default()
+                        },
+                    ),
+                    ProgramStep::Done => {
+                        let _ = self.device.safe_state();
+                        return self.end(End::Completed);
+                    }
                 }
-            },
+            }
         };
         self.last_command = c;
         if let Err(f) = self.supervisor.check_command(&c) {
@@ -768,6 +820,7 @@ impl ControlThread {
 
     /// End the running session (if any) and hand its run back.
     fn end(&mut self, end: End) {
+        self.live.phase.store(0, Ordering::Relaxed);
         if let Some(run) = self.run.take() {
             self.supervisor.set_limits(self.idle_limits);
             let dropped_samples = self.dropped;
@@ -937,6 +990,35 @@ mod tests {
     fn shutdown(mut h: ControlHandle) {
         send(&mut h, ToControl::Shutdown);
         h.thread.join().unwrap();
+    }
+
+    #[test]
+    fn an_assessment_phase_survives_its_packing() {
+        use carpal_control::assessment::{Phase, Stage};
+        for stage in [
+            Stage::Returning,
+            Stage::Holding,
+            Stage::Measuring,
+            Stage::Free,
+            Stage::Done,
+        ] {
+            for (joint, direction, speed) in [
+                (Some(Joint::AA), Some(1), Some(30.0)),
+                (None, None, None),
+                (Some(Joint::PS), Some(0), Some(7.5)),
+            ] {
+                let p = Phase {
+                    stage,
+                    joint,
+                    direction,
+                    repeat: 2,
+                    speed_deg_s: speed,
+                };
+                assert_ne!(pack_phase(&p), 0);
+                assert_eq!(unpack_phase(pack_phase(&p)), Some(p));
+            }
+        }
+        assert_eq!(unpack_phase(0), None);
     }
 
     #[test]

@@ -48,6 +48,16 @@ async function start(main, app, patientId) {
     h('p.muted', 'A simulator is not a patient: on the simulated robot these measure the simulated patient (docs/assessments.md).'));
 }
 
+// What the running assessment does now, in words (GET /device's assessment_phase).
+const STAGES = { returning: 'Moving to the start', holding: 'Resting before the next stroke', measuring: 'Measuring',
+  free: 'The robot is transparent: ask the patient to move each way as far as they can', done: 'Finishing' };
+export function phaseText(ph) {
+  if (!ph) return 'Starting…';
+  const where = ph.joint ? ` · ${ph.joint} toward ${RANGE_ENDS[ph.joint][ph.toward === 'min' ? 0 : 1]}` : '';
+  const speed = ph.speed_deg_s != null && ph.stage === 'measuring' ? ` at ${num(ph.speed_deg_s, 0)}°/s` : '';
+  return `${STAGES[ph.stage] || ph.stage}${where}${speed}${ph.joint ? ` · repeat ${ph.repeat}` : ''}`;
+}
+
 // "a…b°" of a [min, max] pair, "—" where not measured.
 const pair = (v, unit = '°', d = 1) => (Array.isArray(v) ? v.map((x) => (x == null ? '—' : num(x, d))).join(' … ') + unit : '—');
 
@@ -63,7 +73,9 @@ async function show(main, app, id) {
       h('div.buttons', h('a.button.secondary', { href: `#/history/${p.id}` }, 'Patient history'))),
     h('p', statusBadge(a.status, a.reason), ` started ${fmtDateTime(a.started_at)}`, a.ended_at ? ` · ended ${fmtDateTime(a.ended_at)}` : '', ` · ${a.samples} samples`));
     if (a.status === 'running') {
-      body.replaceChildren(h('p', 'Running. E-STOP stops it at once. ', h('a.button.secondary', { href: `#/live/${id}` }, 'Watch live'),
+      const d = await get('/device').catch(() => null);
+      body.replaceChildren(h('p#assessment-phase', phaseText(d?.session_id === id ? d.assessment_phase : null)),
+        h('p', 'Running. E-STOP stops it at once. ', h('a.button.secondary', { href: `#/live/${id}` }, 'Watch live'),
         can(app.user, 'run') ? h('button.secondary#stop-assessment', { type: 'button', onclick: async () => { await post(`/assessments/${id}/stop`); refresh(); } }, 'Stop') : null));
       timer = setTimeout(refresh, 500);
       return;

@@ -6,6 +6,7 @@ import { h, num, fmtDuration, statusBadge, toast, trajName } from '../util.js';
 import { can } from '../roles.js';
 import { plot, COLORS, constant } from '../plot.js';
 import { refreshDevice } from '../app.js';
+import { phaseText } from './assessment.js';
 
 const WINDOW_S = 10;
 // Channel layout of the worker's snapshot: 0 = t, then per joint θd, θ, e1, ū.
@@ -137,6 +138,7 @@ export async function render(main, { parts, app }) {
       h('span', `samples received ${m.stats.received.toLocaleString()}`),
       h('span', { class: m.stats.gapSamples ? 'warn' : '' }, `not shown (slow display) ${m.stats.gapSamples.toLocaleString()}`),
       h('small.muted', 'The recording on the server keeps every sample.'),
+      s.kind !== 'exercise' && app.device?.session_id === id ? h('strong#live-phase', phaseText(app.device.assessment_phase)) : null,
       linkLine(app.device));
     counters.dataset.received = m.stats.received;
   }
