@@ -318,6 +318,34 @@ test('the dashboard', { timeout: 300000 }, async (t0) => {
     await page.waitForURL(new RegExp(`#/history/${pat.id}`));
     assert.equal((await admin.call('GET', `/sessions?patient_id=${pat.id}`)).json.total, 1);
     await page.waitForSelector(`tr[data-assessment="${aid}"]`);
+    // A short exercise inside the new range runs to its end: its outcomes show on the report,
+    // and the patient page draws outcome and assessment trends (issue 13, part 5).
+    const ex = (await admin.call('POST', '/sessions', { patient_id: pat.id,
+      trajectory: { kind: 'min-jerk', waypoints: [{ t_s: 0, theta_deg: [0, 0, 0] }, { t_s: 3, theta_deg: [-10, 5, 0] },
+        { t_s: 6, theta_deg: [8, -5, 0] }, { t_s: 9, theta_deg: [0, 0, 0] }] },
+      controller: 'dlfnn-ntsmc', duration_s: 12, bounds: { target: 'error', theta_max_deg: { FE: 5, AA: 5, PS: 5 },
+        theta_v_max_deg_s: { FE: 10, AA: 10, PS: 10 } } })).json;
+    assert.ok(ex.id, JSON.stringify(ex));
+    assert.equal((await admin.call('POST', `/sessions/${ex.id}/start`)).status, 200);
+    let done;
+    for (let i = 0; i < 600; i++) {
+      done = (await admin.call('GET', `/sessions/${ex.id}`)).json;
+      if (done.status !== 'running') break;
+      await new Promise((r) => setTimeout(r, 100));
+    }
+    assert.equal(done.status, 'completed', JSON.stringify(done));
+    await open(`/report/${ex.id}`);
+    await page.waitForSelector('#outcomes table');
+    assert.equal(await page.textContent('#outcomes tr[data-outcome="repetitions"] td[data-joint="FE"]'),
+      String(done.outcomes.FE.repetitions));
+    assert.equal(await page.textContent('#outcomes tr[data-outcome="resistance-peak"] td[data-joint="FE"]'),
+      done.outcomes.FE.resistance.peak_nm.toFixed(3));
+    await shot('11a-report-outcomes');
+    await open(`/history/${pat.id}`);
+    await page.waitForSelector('.outcome-trends [data-plot="trend-rom"] canvas');
+    assert.equal(await page.locator('.outcome-trends canvas').count(), 3);
+    assert.equal(await page.locator('.assessment-trends [data-plot="trend-passive-rom"] canvas').count(), 1);
+    assert.match(await page.textContent('h2:has(+ .outcome-trends)'), /Outcomes over 1 completed session/);
     await shot('11-history-with-assessment');
     await admin.call('POST', '/estop');
   });

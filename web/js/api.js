@@ -46,5 +46,7 @@ export const RANGE_ENDS = { FE: ['flexion', 'extension'], AA: ['radial', 'ulnar'
 export function rangeText(limits, j) {
   if (!limits) return null;
   const [lo, hi] = limits.range_deg[j];
-  return `${lo}…${hi}° · ${limits.theta_v_max_deg_s[j]}°/s`;
+  // An accepted suggestion holds the measurement's decimals: a tenth of a degree is shown.
+  const d = (x) => +x.toFixed(1);
+  return `${d(lo)}…${d(hi)}° · ${d(limits.theta_v_max_deg_s[j])}°/s`;
 }

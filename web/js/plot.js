@@ -12,7 +12,13 @@ export function plot(el, { title, xLabel = 's', yLabel = '', series, bands, heig
     width,
     height,
     scales: {
-      x: { time },
+      // A time axis over one date (or one day) spans a day either side. uPlot widens a single
+      // date by 86400 / ms, 1000 days for timestamps in seconds: the data's own extent decides.
+      x: time ? { time, range: (u, lo, hi) => {
+        const xs = u.data[0];
+        const [a, b] = xs.length ? [xs[0], xs[xs.length - 1]] : [lo, hi];
+        return b - a < 86400 ? [a - 86400, b + 86400] : [lo, hi];
+      } } : { time },
       y: {
         range: (u, lo, hi) => {
           if (lo === null || hi === null || !Number.isFinite(lo) || !Number.isFinite(hi)) return [-1, 1];

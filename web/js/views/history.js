@@ -1,5 +1,6 @@
-// Patient history: every session with its status and metrics, and the trends over sessions
-// (RMSE, e_m, settling time per joint) so progress shows at a glance.
+// Patient history: every session with its status and metrics, the trends of the clinical
+// outcomes and assessment results (GET /patients/{id}/progress), and the tracking trends (RMSE,
+// e_m, settling time per joint), so progress shows at a glance.
 import { get, JOINTS, rangeText } from '../api.js';
 import { h, num, fmtDateTime, statusBadge, trajName } from '../util.js';
 import { can } from '../roles.js';
@@ -9,7 +10,8 @@ const FINISHED = ['completed', 'stopped', 'faulted', 'interrupted'];
 
 export async function render(main, { parts, app }) {
   const id = Number(parts[0]);
-  const [p, hist] = await Promise.all([get(`/patients/${id}`), get(`/patients/${id}/sessions?limit=500`)]);
+  const [p, hist, progress] = await Promise.all([get(`/patients/${id}`), get(`/patients/${id}/sessions?limit=500`),
+    get(`/patients/${id}/progress`)]);
   const all = hist.items.slice().sort((a, b) => (a.started_at || a.scheduled_for).localeCompare(b.started_at || b.scheduled_for));
   main.append(h('div.view-head',
     h('h1', `Patient ${p.code}`),
@@ -17,7 +19,7 @@ export async function render(main, { parts, app }) {
       can(app.user, 'editPatients') ? h('a.button.secondary', { href: `#/patients/${id}/edit` }, 'Edit') : null,
       can(app.user, 'run') ? h('a.button.secondary#assess', { href: `#/assessment/new?patient=${id}` }, 'Assess') : null,
       can(app.user, 'schedule') ? h('a.button.primary', { href: `#/setup?patient=${id}` }, 'New session') : null)),
-  p.notes ? h('p', p.notes) : null,
+  p.notes ? h('p', p.notes) : '',
   h('p.range', 'Safe range: ', p.limits ? JOINTS.map((j) => h('span.chip', `${j} ${rangeText(p.limits, j)}`))
     : h('span.chip.warn', 'none yet: enter one, or accept an assessment\'s suggestion, before a session'),
   p.side ? h('span.muted', ` · ${p.side} side`) : null));
@@ -34,15 +36,59 @@ export async function render(main, { parts, app }) {
         JOINTS.map((j) => h('td.num', a.result?.rom_deg?.[j] ? a.result.rom_deg[j].map((x) => num(x, 1)).join(' … ') + '°' : '—')),
         h('td', h('a.button.secondary', { href: `#/assessment/${a.id}` }, 'Result'))))))));
   }
-  // Trends are over the sessions that ran their length: a stopped or faulted one ended early, and
-  // its figures are not the exercise's (they are in the table below, marked by their status).
-  const withMetrics = sessions.filter((s) => s.metrics && s.status === 'completed');
   const plots = [];
-  const left = sessions.filter((s) => s.metrics && s.status !== 'completed').length;
-  if (left) main.append(h('p.muted.trends-left-out', `${left} stopped, faulted or interrupted session${left === 1 ? ' is' : 's are'} left out of the trends.`));
+  const trendPlot = (grid, name, title, yLabel, series, data) => {
+    const el = h('div.plot', { dataset: { plot: name } });
+    grid.append(el);
+    plots.push(plot(el, { title, xLabel: 'date', yLabel, points: true, height: 220, time: true, series, data }));
+  };
+  const when = (iso) => Date.parse(iso) / 1000;
+  const perJoint = JOINTS.map((j) => ({ label: j, stroke: COLORS[j] }));
+
+  // Outcomes are a completed session's only: a stopped or faulted one ended early, and the part
+  // it ran is not the exercise (it is in the table below, marked by its status).
+  const done = progress.sessions.filter((s) => s.outcomes);
+  const notDone = progress.sessions.length - done.length;
+  if (notDone) main.append(h('p.muted.trends-left-out', `${notDone} stopped, faulted or interrupted session${notDone === 1 ? ' is' : 's are'} left out of the trends.`));
+  if (done.length) {
+    const grid = h('div.plot-grid.trends.outcome-trends');
+    main.append(h('h2', `Outcomes over ${done.length} completed session${done.length === 1 ? '' : 's'}`), grid);
+    const x = done.map((s) => when(s.started_at));
+    const of = (f) => JOINTS.map((j) => done.map((s) => (s.outcomes[j] ? f(s.outcomes[j]) : null) ?? null));
+    const span = (r) => (r ? r[1] - r[0] : null);
+    trendPlot(grid, 'trend-rom', 'ROM reached (max − min)', '°', perJoint, [x, ...of((o) => span(o.rom_reached_deg))]);
+    trendPlot(grid, 'trend-resistance', 'Peak resistance', 'N·m', perJoint, [x, ...of((o) => o.resistance?.peak_nm)]);
+    trendPlot(grid, 'trend-sparc', 'Smoothness (SPARC, nearer 0 is smoother)', '', perJoint, [x, ...of((o) => o.sparc_median)]);
+    const pained = done.some((s) => s.pain_after != null || s.pain_before != null);
+    if (pained) {
+      trendPlot(grid, 'trend-pain', 'Pain (NRS 0-10)', '',
+        [{ label: 'before', stroke: COLORS.ref }, { label: 'after', stroke: COLORS.bound }],
+        [x, done.map((s) => s.pain_before), done.map((s) => s.pain_after)]);
+    }
+  }
+  const measured = progress.assessments.filter((a) => a.complete && a.status === 'completed');
+  if (measured.length) {
+    const grid = h('div.plot-grid.trends.assessment-trends');
+    main.append(h('h2', `Assessments over time (${measured.length} complete)`), grid);
+    const span = (r) => (r && r[0] != null && r[1] != null ? r[1] - r[0] : null);
+    for (const [kind, title, f, unit] of [
+      ['passive-rom', 'Passive ROM (max − min)', (r) => span(r.rom_deg), '°'],
+      ['active-rom', 'Active ROM (max − min)', (r) => span(r.rom_deg), '°'],
+      ['resistance', 'Spasticity index, stretch toward max', (r) => r.spasticity_index_nm_per_deg_s?.[1], 'N·m/(°/s)'],
+    ]) {
+      const of = measured.filter((a) => a.kind === kind);
+      if (!of.length) continue;
+      const x = of.map((a) => when(a.started_at));
+      trendPlot(grid, `trend-${kind}`, title, unit, perJoint,
+        [x, ...JOINTS.map((j) => of.map((a) => (a.joints[j] ? f(a.joints[j]) : null) ?? null))]);
+    }
+  }
+
+  // Tracking: engineering detail, over the sessions that ran their length.
+  const withMetrics = sessions.filter((s) => s.metrics && s.status === 'completed');
   if (withMetrics.length) {
     const grid = h('div.plot-grid.trends');
-    main.append(h('h2', `Trends over ${withMetrics.length} completed session${withMetrics.length === 1 ? '' : 's'}`), grid);
+    main.append(h('h2', `Tracking over ${withMetrics.length} completed session${withMetrics.length === 1 ? '' : 's'}`), grid);
     const x = withMetrics.map((_, i) => i + 1);
     for (const [key, title, unit] of [['rmse_deg', 'RMSE', '°'], ['e_m_deg', 'e_m (max |e| before 5 s)', '°'], ['t_s_s', 'Settling time t_s', 's']]) {
       const el = h('div.plot');

@@ -38,9 +38,10 @@ export async function render(main, { parts, app }) {
     h('dt', 'Bounds'), h('dd', `${s.bounds.target}: ${JOINTS.map((j) => `${j} ${s.bounds.theta_max_deg[j]}° / ${s.bounds.theta_v_max_deg_s[j]}°/s`).join(', ')}`)));
 
   main.append(notesForm(s, app));
+  main.append(outcomesTable(s));
 
   if (s.metrics) {
-    main.append(h('h2', 'Metrics'), h('table.list.metrics#metrics',
+    main.append(h('h2', 'Tracking metrics'), h('table.list.metrics#metrics',
       h('thead', h('tr', h('th', 'metric'), JOINTS.map((j) => h('th.num', j)))),
       h('tbody', METRICS.map(([k, label, d]) => h('tr', { dataset: { metric: k } }, h('th', label),
         JOINTS.map((j) => h('td.num', { dataset: { joint: j } }, num(s.metrics[j]?.[k], d))))))));
@@ -106,6 +107,31 @@ function draw(grid, s, c, plots) {
   grid.append(el);
   plots.push(plot(el, { title: 'ΔP (ū, bar)', yLabel: 'bar', height: 220,
     series: JOINTS.map((j) => ({ label: j, stroke: COLORS[j] })), data: [x, ...JOINTS.map((_, j) => c[ch('u_bar', j)])] }));
+}
+
+// The clinical outcomes of a completed session (docs/assessments.md, "Session outcomes"); a
+// session that did not complete has none, and says so rather than show the part it ran.
+export const OUTCOMES = [
+  ['rom', 'ROM reached (°)', (o) => o.rom_reached_deg ? o.rom_reached_deg.map((x) => num(x, 1)).join(' … ') : '—'],
+  ['repetitions', 'Repetitions', (o) => num(o.repetitions, 0)],
+  ['active', 'Active time (s)', (o) => num(o.active_time_s, 1)],
+  ['resistance-mean', 'Resistance, mean (N·m)', (o) => num(o.resistance?.mean_nm, 3)],
+  ['resistance-peak', 'Resistance, peak (N·m)', (o) => num(o.resistance?.peak_nm, 3)],
+  ['sparc', 'Smoothness (SPARC; nearer 0 is smoother)', (o) => num(o.sparc_median, 2)],
+];
+
+function outcomesTable(s) {
+  if (s.kind !== 'exercise') return null;
+  if (!s.outcomes) {
+    return h('section#outcomes', h('h2', 'Outcomes'), h('p.muted', s.status === 'running'
+      ? 'The session is still running; outcomes come when it completes.'
+      : 'No outcomes: the session did not complete, and the part it ran is not an exercise\'s outcome.'));
+  }
+  return h('section#outcomes', h('h2', 'Outcomes'), h('table.list.outcomes',
+    h('thead', h('tr', h('th', 'outcome'), JOINTS.map((j) => h('th.num', j)))),
+    h('tbody', OUTCOMES.map(([k, label, cell]) => h('tr', { dataset: { outcome: k } }, h('th', label),
+      JOINTS.map((j) => h('td.num', { dataset: { joint: j } }, s.outcomes[j] ? cell(s.outcomes[j]) : '—')))))),
+  h('p.muted', 'Resistance is estimated by the controller, less the robot\'s own share from a replay on its model; on a real robot the model\'s errors count as the patient\'s.'));
 }
 
 // The therapist's notes (PUT /sessions/{id}/notes): pain before and after (NRS 0-10), fatigue,
