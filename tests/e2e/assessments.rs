@@ -267,16 +267,21 @@ fn a_suggested_range_is_accepted_audited_and_a_session_fits_inside_it() {
 }
 
 #[test]
-fn an_estop_stops_every_kind_of_assessment_at_once_and_keeps_what_it_measured() {
+fn an_estop_stops_every_kind_of_assessment_in_every_stage_and_keeps_what_it_measured() {
     let (app, _dir, admin, patient) = server(PatientPreset::StrokeMild, 1);
     let mut passive = None;
-    // Early (moving to the start, holding) and late (measuring, free), for each kind.
-    for (kind, after) in [
-        ("passive-rom", 0),
-        ("passive-rom", 20_000),
-        ("active-rom", 0),
-        ("active-rom", 10_000),
-        ("resistance", 20_000),
+    // In each stage of each kind, as GET /device shows it: moving to a stroke's start or back,
+    // resting before a stroke, measuring, transparent. `returning` and `holding` are taken
+    // after the first stroke (mid-protocol), not at the start.
+    for (kind, stage) in [
+        ("passive-rom", "measuring"),
+        ("passive-rom", "holding"),
+        ("passive-rom", "returning"),
+        ("active-rom", "free"),
+        ("active-rom", "returning"),
+        ("resistance", "measuring"),
+        ("resistance", "holding"),
+        ("resistance", "returning"),
     ] {
         if kind == "resistance" && passive.is_none() {
             passive = Some(assess(
@@ -295,20 +300,29 @@ fn an_estop_stops_every_kind_of_assessment_at_once_and_keeps_what_it_measured() 
             .expect(201);
         let id = a["id"].as_i64().unwrap();
         let t0 = std::time::Instant::now();
-        while app
-            .get(&format!("/assessments/{id}"), Some(&admin))
-            .expect(200)["samples"]
-            .as_i64()
-            .unwrap()
-            < after
-        {
-            assert!(t0.elapsed().as_secs() < 60, "{kind}: no samples");
+        let mut stroked = false;
+        loop {
+            let d = app.get("/device", Some(&admin)).expect(200);
+            assert_eq!(
+                d["session_id"],
+                json!(id),
+                "{kind} ended before {stage}: {d}"
+            );
+            let now = d["assessment_phase"]["stage"]
+                .as_str()
+                .unwrap_or("")
+                .to_owned();
+            stroked |= now == "measuring" || now == "free";
+            if now == stage && (stroked || stage == "measuring" || stage == "free") {
+                break;
+            }
+            assert!(t0.elapsed().as_secs() < 60, "{kind}: never {stage}");
         }
         let r = app.post("/estop", Some(&admin), &Value::Null).expect(200);
-        assert_eq!(r["device"]["state"], "estop", "{kind} after {after}: {r}");
+        assert_eq!(r["device"]["state"], "estop", "{kind} in {stage}: {r}");
         assert_eq!(r["device"]["safe_state"], true);
         let a = wait(&app, &admin, id);
-        assert_eq!(a["status"], "stopped", "{kind}: {a}");
+        assert_eq!(a["status"], "stopped", "{kind} in {stage}: {a}");
         assert_eq!(a["reason"], "e-stop");
         if a["status"] == "stopped" && a["result"].is_object() {
             assert_eq!(a["result"]["complete"], false, "{kind}: {a}");
