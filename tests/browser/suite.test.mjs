@@ -187,6 +187,8 @@ test('the dashboard', { timeout: 300000 }, async (t0) => {
 
   await t.test('the live plot changes while the session runs; Space e-stops it', async () => {
     await page.waitForFunction(() => Number(document.querySelector('#counters')?.dataset.received) > 0);
+    // The simulated robot has no serial link: its line is left out, not written "null".
+    assert.doesNotMatch(await page.textContent('#counters'), /null/);
     const canvas = () => page.evaluate(() => document.querySelector('[data-plot="track-FE"] canvas').toDataURL());
     const a = await canvas();
     await page.waitForFunction((before) => document.querySelector('[data-plot="track-FE"] canvas').toDataURL() !== before, a, { polling: 50 });

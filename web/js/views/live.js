@@ -134,12 +134,13 @@ export async function render(main, { parts, app }) {
         document.getElementById(`ro-${r}-${j}`).textContent = num(m.last[f]?.[j], r === 3 ? 3 : 2);
       }));
     }
-    counters.replaceChildren(
+    // replaceChildren writes a null as the text "null": the optional lines are left out instead.
+    counters.replaceChildren(...[
       h('span', `samples received ${m.stats.received.toLocaleString()}`),
       h('span', { class: m.stats.gapSamples ? 'warn' : '' }, `not shown (slow display) ${m.stats.gapSamples.toLocaleString()}`),
       h('small.muted', 'The recording on the server keeps every sample.'),
       s.kind !== 'exercise' && app.device?.session_id === id ? h('strong#live-phase', phaseText(app.device.assessment_phase)) : null,
-      linkLine(app.device));
+      linkLine(app.device)].filter(Boolean));
     counters.dataset.received = m.stats.received;
   }
   const listener = (m) => {
