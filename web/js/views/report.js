@@ -38,7 +38,8 @@ export async function render(main, { parts, app }) {
     h('dt', 'Bounds'), h('dd', `${s.bounds.target}: ${JOINTS.map((j) => `${j} ${s.bounds.theta_max_deg[j]}° / ${s.bounds.theta_v_max_deg_s[j]}°/s`).join(', ')}`)));
 
   main.append(notesForm(s, app));
-  main.append(outcomesTable(s));
+  // An assessment's result is on its own page; outcomes are an exercise's.
+  if (s.kind === 'exercise') main.append(outcomesTable(s));
 
   if (s.metrics) {
     main.append(h('h2', 'Tracking metrics'), h('table.list.metrics#metrics',
@@ -121,7 +122,6 @@ export const OUTCOMES = [
 ];
 
 function outcomesTable(s) {
-  if (s.kind !== 'exercise') return null;
   if (!s.outcomes) {
     return h('section#outcomes', h('h2', 'Outcomes'), h('p.muted', s.status === 'running'
       ? 'The session is still running; outcomes come when it completes.'
