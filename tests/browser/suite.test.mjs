@@ -244,6 +244,39 @@ test('the dashboard', { timeout: 300000 }, async (t0) => {
     await shot('08-report');
   });
 
+  await t.test('E-STOP stays in view and covers no control at every width from 360 to 1920 px', async () => {
+    // A hit-test: E-STOP lies inside the viewport, nothing covers it, and no control of the
+    // header lies under it; scrolled to the end, no control of the page either.
+    for (const width of [360, 390, 768, 930, 1024, 1160, 1279, 1280, 1366, 1600, 1920]) {
+      await page.setViewportSize({ width, height: 800 });
+      for (const route of ['/today', `/history/${patientId}`]) {
+        await open(route);
+        await page.waitForSelector('#view h1');
+        const found = await page.evaluate(() => {
+          const e = document.getElementById('estop').getBoundingClientRect();
+          const out = [];
+          if (e.left < 0 || e.top < 0 || e.right > innerWidth || e.bottom > innerHeight) out.push(`outside the viewport: ${JSON.stringify(e)}`);
+          for (const [x, y] of [[e.left + 6, e.top + 6], [e.right - 6, e.top + 6], [e.left + 6, e.bottom - 6], [e.right - 6, e.bottom - 6], [(e.left + e.right) / 2, (e.top + e.bottom) / 2]]) {
+            if (!document.getElementById('estop').contains(document.elementFromPoint(x, y))) out.push(`covered at ${x},${y} by ${document.elementFromPoint(x, y)?.outerHTML.slice(0, 80)}`);
+          }
+          const under = (sel) => [...document.querySelectorAll(sel)].filter((c) => {
+            if (c.closest('#estop') || !c.checkVisibility()) return false;
+            const r = c.getBoundingClientRect();
+            return r.width > 0 && r.left < e.right && r.right > e.left && r.top < e.bottom && r.bottom > e.top;
+          }).map((c) => c.outerHTML.slice(0, 80));
+          out.push(...under('header a, header button'));
+          scrollTo(0, document.documentElement.scrollHeight);
+          out.push(...under('main a, main button, main input, main select, main textarea'));
+          scrollTo(0, 0);
+          return out;
+        });
+        assert.deepEqual(found, [], `${width} px, ${route}`);
+      }
+      if (width === 1024 || width === 390) await shot(`07b-estop-${width}`);
+    }
+    await page.setViewportSize({ width: 1600, height: 1000 });
+  });
+
   await t.test('patient history lists the session with its metrics and trend plots', async () => {
     await open(`/history/${patientId}`);
     await page.waitForSelector(`tr[data-session="${sessionId}"]`);
