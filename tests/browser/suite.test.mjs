@@ -275,6 +275,12 @@ test('the dashboard', { timeout: 300000 }, async (t0) => {
       if (width === 1024 || width === 390) await shot(`07b-estop-${width}`);
     }
     await page.setViewportSize({ width: 1600, height: 1000 });
+    // The robot is e-stopped: Start now says so and schedules nothing.
+    const before = (await admin.call('GET', `/sessions?patient_id=${patientId}`)).json.total;
+    await open(`/setup?patient=${patientId}`);
+    await page.click('#start-now');
+    await page.waitForFunction(() => /Not started, nothing scheduled: the robot is e-stopped/.test(document.querySelector('.setup .problem')?.textContent || ''));
+    assert.equal((await admin.call('GET', `/sessions?patient_id=${patientId}`)).json.total, before);
   });
 
   await t.test('patient history lists the session with its metrics and trend plots', async () => {
@@ -578,6 +584,10 @@ test('the dashboard', { timeout: 300000 }, async (t0) => {
       assert.equal(x.v, run.joints[x.j][x.m].toFixed(digits), `${x.c} ${x.j} ${x.m}`);
     }
     assert.equal(await page.locator('.lab-plots canvas').count(), 3, 'an error plot per joint beside the table');
+    // The colour swatches show their colour (a style attribute was blocked by the CSP).
+    const swatches = await page.$$eval('#lab-table .swatch', (els) => els.map((e) => getComputedStyle(e).backgroundColor));
+    assert.equal(swatches.length, 4);
+    for (const c of swatches) assert.notEqual(c, 'rgba(0, 0, 0, 0)');
     assert.equal(await page.locator('.lab-result ~ .plot-grid canvas').count(), 6, 'tracking and ΔP per joint');
     assert.match(await page.textContent('#lab-status'), /4 runs of 8,000 periods/);
     await shot('11-lab');

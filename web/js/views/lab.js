@@ -106,13 +106,21 @@ function best(runs, joint, key) {
   return vals.length > 1 ? Math.min(...vals) : null;
 }
 
+// A colour swatch. The colour goes through the CSSOM: the CSP (style-src 'self') blocks a style
+// attribute, and the swatches showed no colour.
+function swatch(c) {
+  const el = h('span.swatch');
+  el.style.backgroundColor = c;
+  return el;
+}
+
 // One row per joint and metric, one column per controller: narrow enough to sit beside the plots.
 function table(title, runs) {
   const color = (i) => CTRL_COLORS[i % CTRL_COLORS.length];
   return h('table.list.lab-table#lab-table',
     h('caption', title),
     h('thead', h('tr', h('th', { colspan: 2 }, ''), runs.map((r, i) => h('th.num', { dataset: { controller: r.controller } },
-      h('span.swatch', { style: `background:${color(i)}` }), r.title)))),
+      swatch(color(i)), r.title)))),
     JOINTS.map((j) => h('tbody', { dataset: { joint: j } }, METRICS.map(([k, label, d], m) => h('tr', { dataset: { metric: k } },
       m === 0 ? h('th.joint', { rowspan: METRICS.length }, j) : null,
       h('th', label),

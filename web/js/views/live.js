@@ -83,6 +83,8 @@ export async function render(main, { parts, app }) {
     stateEl.replaceChildren(h('span.label', 'State'), statusBadge(status, reason));
     stateEl.dataset.status = status;
     if (status !== 'running' && status !== 'scheduled') {
+      // The last frame is a period short of the end: a completed session shows its length.
+      if (status === 'completed') clock.textContent = fmtDuration(s.duration_s);
       ended.hidden = false;
       ended.className = `ended ended-${status}`;
       const what = { stopped: reason === 'e-stop' ? 'E-STOPPED' : 'STOPPED', faulted: 'FAULT', completed: 'COMPLETED', interrupted: 'INTERRUPTED' }[status] || status.toUpperCase();

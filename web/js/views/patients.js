@@ -30,7 +30,7 @@ async function list(main, app, q) {
         h('a.button.secondary', { href: `#/history/${p.id}` }, 'History'),
         can(app.user, 'editPatients') ? h('a.button.secondary', { href: `#/patients/${p.id}/edit` }, 'Edit') : null,
         can(app.user, 'schedule') ? h('a.button.primary', { href: `#/setup?patient=${p.id}` }, 'New session') : null)))));
-    if (!r.items.length) body.append(h('tr', h('td.empty', { colSpan: 4 }, 'No patient matches.')));
+    if (!r.items.length) body.append(h('tr', h('td.empty', { colSpan: 4 }, search.value.trim() ? 'No patient matches.' : 'No patients yet.')));
   }
   let timer;
   search.addEventListener('input', () => { clearTimeout(timer); timer = setTimeout(load, 200); });

@@ -111,6 +111,14 @@ export async function render(main, { query, app }) {
       body = collect();
       if (!startNow && when.value) body.scheduled_for = new Date(when.value).toISOString();
     } catch (e) { problem.show(e); return; }
+    if (startNow) {
+      // Refused before anything is created: a start on a busy or latched robot would leave a
+      // scheduled session behind it.
+      const d = await get('/device').catch(() => null);
+      const busy = d && (d.session_id != null ? `session ${d.session_id} is running`
+        : d.state !== 'idle' ? `the robot is ${d.state === 'estop' ? 'e-stopped' : d.state}; reset it first` : null);
+      if (busy) { problem.show(new Error(`Not started, nothing scheduled: ${busy}.`)); return; }
+    }
     let s;
     try { s = await post('/sessions', body); } catch (e) { problem.show(e); return; }
     if (!startNow) { navigate(`#/history/${s.patient_id}`); return; }
