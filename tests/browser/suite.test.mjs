@@ -194,6 +194,10 @@ test('the dashboard', { timeout: 300000 }, async (t0) => {
     await page.waitForFunction((before) => document.querySelector('[data-plot="track-FE"] canvas').toDataURL() !== before, a, { polling: 50 });
     const running = (await admin.call('GET', `/sessions/${sessionId}`)).json;
     assert.equal(running.status, 'running', 'still running when the plot changed');
+    // The header says so on every page, with a link to it.
+    await page.waitForSelector('#running:not([hidden])');
+    assert.equal(await page.textContent('#running'), `● Session ${sessionId} running`);
+    assert.equal(await page.getAttribute('#running', 'href'), `#/live/${sessionId}`);
     assert.equal(await page.getAttribute('#live-state', 'data-status'), 'running');
     await page.keyboard.press('Space');
     await page.waitForSelector('#live-ended.ended-stopped');

@@ -81,6 +81,13 @@ export function renderDevice() {
   renderStorage();
   const banner = document.getElementById('device-banner');
   const d = app.device;
+  // On every page: a session or assessment is moving the robot.
+  const running = document.getElementById('running');
+  running.hidden = !(app.user && d?.session_id);
+  if (!running.hidden) {
+    running.href = `#/live/${d.session_id}`;
+    running.textContent = `● Session ${d.session_id} running`;
+  }
   if (!app.user || !d) { banner.hidden = true; return; }
   // estop and faulted are latched until reset; stopped means the control thread has ended.
   const disconnected = d.connected === false && d.state !== 'stopped';
