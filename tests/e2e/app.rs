@@ -157,6 +157,27 @@ impl App {
         }
     }
 
+    /// GET `path` from the server's root with extra headers: the status, the headers and the
+    /// body as bytes (nothing decoded).
+    pub fn get_bytes(
+        &self,
+        path: &str,
+        headers: &[(&str, &str)],
+    ) -> (u16, ureq::http::HeaderMap, Vec<u8>) {
+        let mut req = self.agent.get(format!("{}{path}", self.base));
+        for (k, v) in headers {
+            req = req.header(*k, *v);
+        }
+        let mut r = req.call().expect("the request completes");
+        let body = r
+            .body_mut()
+            .with_config()
+            .limit(u64::MAX)
+            .read_to_vec()
+            .expect("body");
+        (r.status().as_u16(), r.headers().clone(), body)
+    }
+
     /// GET with an optional bearer token.
     pub fn get(&self, path: &str, token: Option<&str>) -> Reply {
         let mut req = self.agent.get(self.url(path));

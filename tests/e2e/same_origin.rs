@@ -186,3 +186,69 @@ fn every_api_answer_says_no_store() {
         assert_eq!(cc, "no-store", "{method} {path} ({got})");
     }
 }
+
+#[test]
+fn answers_are_compressed_when_the_client_asks_and_decode_to_the_same_bytes() {
+    use std::io::Read;
+    let app = spawn_app();
+    let token = app.admin();
+    let bearer = format!("Bearer {token}");
+    for path in ["/js/app.js", "/vendor/uPlot.esm.js", "/api/v1/openapi.json"] {
+        let auth = [("Authorization", bearer.as_str())];
+        let (status, h, plain) = app.get_bytes(path, &auth);
+        assert_eq!(status, 200, "{path}");
+        assert!(
+            h.get("content-encoding").is_none(),
+            "{path}: not asked, not compressed"
+        );
+        let ask = [auth[0], ("Accept-Encoding", "gzip")];
+        let (status, h, gz) = app.get_bytes(path, &ask);
+        assert_eq!(status, 200, "{path}");
+        assert_eq!(h["content-encoding"], "gzip", "{path}");
+        assert!(
+            gz.len() * 2 < plain.len(),
+            "{path}: {} of {} bytes",
+            gz.len(),
+            plain.len()
+        );
+        let mut decoded = Vec::new();
+        flate2::read::GzDecoder::new(&gz[..])
+            .read_to_end(&mut decoded)
+            .unwrap();
+        assert_eq!(decoded, plain, "{path}");
+        let ask = [auth[0], ("Accept-Encoding", "br")];
+        let (_, h, br) = app.get_bytes(path, &ask);
+        assert_eq!(h["content-encoding"], "br", "{path}");
+        assert!(br.len() * 2 < plain.len(), "{path}");
+    }
+    // Not a session's samples: hundreds of MB for a long session, left to a decimated series.
+    let patient = app.patient(&token, "P-GZ");
+    let id = app.schedule(&token, patient, 2.0);
+    app.post(
+        &format!("/sessions/{id}/start"),
+        Some(&token),
+        &serde_json::Value::Null,
+    )
+    .expect(200);
+    app.wait_session(&token, id, |s| s["status"] == "completed");
+    let ask = [
+        ("Authorization", bearer.as_str()),
+        ("Accept-Encoding", "gzip, br"),
+    ];
+    let (status, h, csv) = app.get_bytes(&format!("/api/v1/sessions/{id}/samples.csv"), &ask);
+    assert_eq!(status, 200);
+    assert!(h.get("content-encoding").is_none(), "{h:?}");
+    assert!(csv.starts_with(b"k,t_s,"));
+    // The live WebSocket still upgrades with compression asked for (browsers ask).
+    use tungstenite::client::IntoClientRequest;
+    let mut req = format!("{}/api/v1/live", app.base.replace("http://", "ws://"))
+        .into_client_request()
+        .unwrap();
+    req.headers_mut()
+        .insert("Authorization", bearer.parse().unwrap());
+    req.headers_mut()
+        .insert("Accept-Encoding", "gzip, br".parse().unwrap());
+    let (_ws, res) = tungstenite::connect(req).expect("the upgrade survives compression");
+    assert_eq!(res.status(), 101);
+    assert!(res.headers().get("content-encoding").is_none());
+}

@@ -28,6 +28,9 @@ use axum::http::Request;
 use axum::routing::get;
 use error::ApiError;
 use std::sync::Arc;
+use tower_http::CompressionLevel;
+use tower_http::compression::CompressionLayer;
+use tower_http::compression::predicate::{DefaultPredicate, NotForContentType, Predicate};
 use tower_http::trace::TraceLayer;
 use utoipa::OpenApi;
 use utoipa_axum::router::OpenApiRouter;
@@ -187,6 +190,17 @@ pub fn app(state: AppState) -> Router {
         .layer(DefaultBodyLimit::max(BODY_LIMIT))
         .layer(axum::middleware::from_fn(read_body_first))
         .layer(axum::middleware::from_fn(guard::no_store))
+        // gzip or brotli when the client asks (issue 14: the dashboard's 227 KB went
+        // uncompressed), at the fastest level: this machine's second core is the control
+        // thread's neighbour. Not the samples CSV: brotli at its default level took the
+        // browser suite's report past a minute, and its cure is a decimated series, not CPU.
+        // The default predicate leaves small bodies, images and event streams alone; a
+        // WebSocket upgrade has no body to compress.
+        .layer(
+            CompressionLayer::new()
+                .quality(CompressionLevel::Fastest)
+                .compress_when(DefaultPredicate::new().and(NotForContentType::const_new("text/csv"))),
+        )
         // Method and path only: query strings and bodies may hold patient data.
         .layer(TraceLayer::new_for_http().make_span_with(|req: &Request<_>| {
             tracing::info_span!("http", method = %req.method(), path = %req.uri().path())
