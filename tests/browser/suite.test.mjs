@@ -246,6 +246,10 @@ test('the dashboard', { timeout: 300000 }, async (t0) => {
       stop_reason: 'the patient asked to stop', text: 'tight at the end of flexion' });
     assert.deepEqual(noted.missing, []);
     await shot('08-report');
+    // The "Notes saved" toast stays on this page: the next page opens without it.
+    assert.ok(await page.isVisible('#toast'));
+    await open('/today');
+    assert.ok(await page.isHidden('#toast'));
   });
 
   await t.test('E-STOP stays in view and covers no control at every width from 360 to 1920 px', async () => {
@@ -290,6 +294,16 @@ test('the dashboard', { timeout: 300000 }, async (t0) => {
   await t.test('patient history lists the session with its metrics and trend plots', async () => {
     await open(`/history/${patientId}`);
     await page.waitForSelector(`tr[data-session="${sessionId}"]`);
+    // Each view has its own title, and the first Tab reaches a skip link to the content.
+    assert.equal(await page.title(), `${await page.textContent('#view h1')} · Carpal`);
+    assert.match(await page.title(), /^Patient P-042/);
+    await page.evaluate(() => document.activeElement?.blur());
+    await page.keyboard.press('Tab');
+    assert.equal(await page.evaluate(() => document.activeElement?.id), 'skip');
+    assert.ok(await page.isVisible('#skip'));
+    await page.keyboard.press('Enter');
+    assert.equal(await page.evaluate(() => document.activeElement?.id), 'view');
+    assert.match(page.url(), new RegExp(`#/history/${patientId}$`), 'the route stays');
     assert.match(await page.textContent(`tr[data-session="${sessionId}"]`), /stopped/);
     // Its only session was e-stopped: no trend yet, and the page says why (issue 13).
     assert.equal(await page.locator('.trends canvas').count(), 0);

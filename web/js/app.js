@@ -2,7 +2,7 @@
 // Space, Escape) and the hash router. Views live in views/*.js and render into <main id="view">.
 
 import { api, get, post, setUnauthenticatedHandler } from './api.js';
-import { h, parseHash, toast } from './util.js';
+import { h, parseHash, toast, hideToast } from './util.js';
 import { can } from './roles.js';
 import * as login from './views/login.js';
 import * as today from './views/today.js';
@@ -189,18 +189,23 @@ async function route() {
   const view = ROUTES[name];
   if (app.cleanup) { try { app.cleanup(); } catch { /* ignore */ } app.cleanup = null; }
   renderChrome();
+  // A toast belongs to the page it was raised on: it must not cover the next page's fields.
+  hideToast();
   const main = document.getElementById('view');
   main.replaceChildren();
   document.body.dataset.view = name;
   if (!view) {
     main.append(h('h1', 'Not found'), h('p', 'No such page. '), h('a', { href: '#/today' }, 'Back to today'));
-    return;
+  } else {
+    try {
+      app.cleanup = (await view.render(main, { parts: parts.slice(1), query, app })) || null;
+    } catch (e) {
+      main.append(h('div.problem', { role: 'alert' }, e.message));
+    }
   }
-  try {
-    app.cleanup = (await view.render(main, { parts: parts.slice(1), query, app })) || null;
-  } catch (e) {
-    main.append(h('div.problem', { role: 'alert' }, e.message));
-  }
+  // A title per view (browser tabs, history, screen readers): the view's heading.
+  const heading = main.querySelector('h1')?.textContent.trim();
+  document.title = heading ? `${heading} · Carpal` : 'Carpal';
 }
 
 export async function signedIn(user) {
@@ -250,6 +255,8 @@ async function boot() {
   });
   document.getElementById('estop').addEventListener('click', estop);
   document.getElementById('logout').addEventListener('click', logout);
+  // The hash is the router's: the skip link moves the focus without following its href.
+  document.getElementById('skip').addEventListener('click', (e) => { e.preventDefault(); document.getElementById('view').focus(); });
   // Capture phase: Space/Escape reach the E-STOP before any focused control.
   window.addEventListener('keydown', onKey, true);
   window.addEventListener('keyup', (ev) => { if (ev.key === ' ' && app.user) ev.preventDefault(); }, true);

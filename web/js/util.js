@@ -66,6 +66,11 @@ export function toast(msg, kind = 'info') {
   toastTimer = setTimeout(() => { t.hidden = true; }, 6000);
 }
 
+export function hideToast() {
+  clearTimeout(toastTimer);
+  document.getElementById('toast').hidden = true;
+}
+
 // A problem shown in a form: the server's detail, verbatim.
 export function problemBox() {
   const box = h('div.problem', { role: 'alert', hidden: true });
