@@ -55,7 +55,8 @@ pub struct AssessmentPhase {
     /// `returning` (to a stroke's start, or to the start at the end), `holding` (resting
     /// before a stroke), `measuring` (a stroke or a stretch), `free` (active ROM: the patient
     /// moves) or `done`.
-    pub stage: &'static str,
+    #[schema(value_type = String)]
+    pub stage: carpal_control::assessment::Stage,
     /// The joint being assessed (null in active ROM, which takes all at once).
     pub joint: Option<&'static str>,
     /// `min` or `max`: which way the stroke goes (null in active ROM).
@@ -68,15 +69,9 @@ pub struct AssessmentPhase {
 
 impl From<carpal_control::assessment::Phase> for AssessmentPhase {
     fn from(p: carpal_control::assessment::Phase) -> Self {
-        use carpal_control::assessment::Stage;
         AssessmentPhase {
-            stage: match p.stage {
-                Stage::Returning => "returning",
-                Stage::Holding => "holding",
-                Stage::Measuring => "measuring",
-                Stage::Free => "free",
-                Stage::Done => "done",
-            },
+            // Its serde names are the API's (kebab-case).
+            stage: p.stage,
             joint: p.joint.map(|j| j.name()),
             toward: p.direction.map(|d| if d == 0 { "min" } else { "max" }),
             repeat: p.repeat + 1,

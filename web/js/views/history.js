@@ -43,6 +43,8 @@ export async function render(main, { parts, app }) {
     plots.push(plot(el, { title, xLabel: 'date', yLabel, points: true, height: 220, time: true, series, data }));
   };
   const when = (iso) => Date.parse(iso) / 1000;
+  // max − min of a [min, max] pair; null where either end is.
+  const span = (r) => (r && r[0] != null && r[1] != null ? r[1] - r[0] : null);
   const perJoint = JOINTS.map((j) => ({ label: j, stroke: COLORS[j] }));
 
   // Outcomes are a completed session's only: a stopped or faulted one ended early, and the part
@@ -55,7 +57,6 @@ export async function render(main, { parts, app }) {
     main.append(h('h2', `Outcomes over ${done.length} completed session${done.length === 1 ? '' : 's'}`), grid);
     const x = done.map((s) => when(s.started_at));
     const of = (f) => JOINTS.map((j) => done.map((s) => (s.outcomes[j] ? f(s.outcomes[j]) : null) ?? null));
-    const span = (r) => (r ? r[1] - r[0] : null);
     trendPlot(grid, 'trend-rom', 'ROM reached (max − min)', '°', perJoint, [x, ...of((o) => span(o.rom_reached_deg))]);
     trendPlot(grid, 'trend-resistance', 'Peak resistance', 'N·m', perJoint, [x, ...of((o) => o.resistance?.peak_nm)]);
     trendPlot(grid, 'trend-sparc', 'Smoothness (SPARC, nearer 0 is smoother)', '', perJoint, [x, ...of((o) => o.sparc_median)]);
@@ -70,7 +71,6 @@ export async function render(main, { parts, app }) {
   if (measured.length) {
     const grid = h('div.plot-grid.trends.assessment-trends');
     main.append(h('h2', `Assessments over time (${measured.length} complete)`), grid);
-    const span = (r) => (r && r[0] != null && r[1] != null ? r[1] - r[0] : null);
     for (const [kind, title, f, unit] of [
       ['passive-rom', 'Passive ROM (max − min)', (r) => span(r.rom_deg), '°'],
       ['active-rom', 'Active ROM (max − min)', (r) => span(r.rom_deg), '°'],
