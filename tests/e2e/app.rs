@@ -361,7 +361,7 @@ pub fn example_session(patient: i64, seconds: f64) -> Value {
            "duration_s": seconds,
            "bounds": {"target": "error", "theta_max_deg": {"FE": 5, "AA": 5, "PS": 5},
                       "theta_v_max_deg_s": {"FE": 10, "AA": 10, "PS": 10}},
-           "scheduled_for": "2026-12-12T10:00:00Z"})
+           "scheduled_for": "2030-01-12T10:00:00Z"})
 }
 
 /// Read text frames until `want(frame)` (10 s at most); returns every frame read.

@@ -38,7 +38,7 @@ fn protected_routes() -> Vec<(&'static str, &'static str, Value)> {
         (
             "PATCH",
             "/sessions/1",
-            json!({"scheduled_for": "2026-12-13T10:00:00Z"}),
+            json!({"scheduled_for": "2030-01-13T10:00:00Z"}),
         ),
         ("DELETE", "/sessions/1", null.clone()),
         ("POST", "/sessions/1/start", null.clone()),
@@ -275,10 +275,10 @@ fn a_scheduler_schedules_but_never_moves_the_robot() {
             "PATCH",
             &format!("/sessions/{mine}"),
             Some(&sched),
-            &json!({"scheduled_for": "2026-12-24T09:00:00Z"}),
+            &json!({"scheduled_for": "2030-01-24T09:00:00Z"}),
         )
         .expect(200);
-    assert_eq!(moved["scheduled_for"], "2026-12-24T09:00:00.000Z");
+    assert_eq!(moved["scheduled_for"], "2030-01-24T09:00:00.000Z");
     let before = snapshot(&app, &admin);
 
     // May not: start or stop motion, reset the device, edit patients, export, manage users.
@@ -419,7 +419,7 @@ fn a_researcher_reads_but_changes_nothing() {
         (
             "PATCH",
             format!("/sessions/{waiting}"),
-            json!({"scheduled_for": "2026-12-24T09:00:00Z"}),
+            json!({"scheduled_for": "2030-01-24T09:00:00Z"}),
         ),
         ("DELETE", format!("/sessions/{waiting}"), null.clone()),
         ("POST", format!("/sessions/{waiting}/start"), null.clone()),

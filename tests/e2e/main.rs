@@ -7,6 +7,7 @@ mod auth;
 mod contract;
 mod durability;
 mod estop;
+mod exercises;
 mod lab;
 mod login_flood;
 mod notes;

@@ -144,7 +144,7 @@ fn unknown_fields_are_422() {
             "PATCH",
             &format!("/sessions/{session}"),
             Some(&admin),
-            &json!({"scheduled_for": "2026-12-13T10:00:00Z", "duration_s": 5}),
+            &json!({"scheduled_for": "2030-01-13T10:00:00Z", "duration_s": 5}),
         )
         .problem(422);
     names(&d, &["unknown field `duration_s`"]);
@@ -776,7 +776,7 @@ fn unknown_ids_are_404() {
     let before = snapshot(&app, &admin);
     let null = Value::Null;
     let patch_patient = json!({"notes": "changed"});
-    let patch_session = json!({"scheduled_for": "2026-12-13T10:00:00Z"});
+    let patch_session = json!({"scheduled_for": "2030-01-13T10:00:00Z"});
     let cases: Vec<(&str, String, &Value, &str)> = vec![
         ("GET", "/patients/999".into(), &null, "no patient 999"),
         (
@@ -927,7 +927,7 @@ fn a_second_session_cannot_start_while_one_runs() {
         "PATCH",
         &format!("/sessions/{first}"),
         Some(&admin),
-        &json!({"scheduled_for": "2026-12-13T10:00:00Z"}),
+        &json!({"scheduled_for": "2030-01-13T10:00:00Z"}),
     )
     .problem(409);
 
@@ -999,7 +999,7 @@ fn a_cancelled_session_cannot_start() {
         "PATCH",
         &format!("/sessions/{id}"),
         Some(&admin),
-        &json!({"scheduled_for": "2026-12-13T10:00:00Z"}),
+        &json!({"scheduled_for": "2030-01-13T10:00:00Z"}),
     )
     .problem(409);
     names(
@@ -1045,7 +1045,7 @@ fn a_completed_session_cannot_be_cancelled() {
         "PATCH",
         &format!("/sessions/{id}"),
         Some(&admin),
-        &json!({"scheduled_for": "2026-12-13T10:00:00Z"}),
+        &json!({"scheduled_for": "2030-01-13T10:00:00Z"}),
     )
     .problem(409);
     // A patient with a history cannot be deleted.
@@ -1213,12 +1213,12 @@ fn unknown_or_bad_query_parameters_are_refused() {
         (
             "/sessions?from=yesterday".to_owned(),
             422,
-            "from must be an RFC 3339 time",
+            "from: must be an RFC 3339 time",
         ),
         (
             "/sessions?to=soon".to_owned(),
             422,
-            "to must be an RFC 3339 time",
+            "to: must be an RFC 3339 time",
         ),
         (
             "/trajectories/group1/preview?points=1".to_owned(),

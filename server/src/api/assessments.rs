@@ -350,6 +350,7 @@ pub async fn create(
             &NewSession {
                 patient_id: patient.id,
                 trajectory: serde_json::Value::Null,
+                exercises: None,
                 controller: gains.kind().name().to_owned(),
                 params,
                 duration_s,

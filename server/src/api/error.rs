@@ -21,6 +21,10 @@ pub struct Problem {
     pub status: u16,
     /// What was wrong with this request.
     pub detail: String,
+    /// The field it is about, when it is about one (`exercises[0].amplitude_pct`,
+    /// `bounds.theta_max_deg.FE`): for a form to show the error beside it.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub field: Option<String>,
 }
 
 /// Errors a handler returns.
@@ -44,6 +48,8 @@ pub enum ApiError {
     UnsupportedMediaType,
     /// 422: well-formed but invalid.
     Invalid(String),
+    /// 422 about one field: its path, and what is wrong with it.
+    InvalidField(String, String),
     /// 429.
     RateLimited,
     /// 500: logged, never detailed to the client.
@@ -107,6 +113,12 @@ impl ApiError {
                 "Invalid request",
                 d.clone(),
             ),
+            InvalidField(f, d) => (
+                StatusCode::UNPROCESSABLE_ENTITY,
+                "invalid",
+                "Invalid request",
+                format!("{f}: {d}"),
+            ),
             RateLimited => (
                 StatusCode::TOO_MANY_REQUESTS,
                 "rate-limited",
@@ -144,6 +156,10 @@ impl ApiError {
             title,
             status: status.as_u16(),
             detail,
+            field: match self {
+                ApiError::InvalidField(f, _) => Some(f.clone()),
+                _ => None,
+            },
         }
     }
 }
@@ -220,7 +236,7 @@ pub fn parse_json<T: DeserializeOwned>(bytes: &[u8]) -> ApiResult<T> {
     serde_path_to_error::deserialize(&mut serde_json::Deserializer::from_slice(bytes)).map_err(
         |e| match e.path().to_string() {
             p if p == "." => ApiError::Invalid(e.into_inner().to_string()),
-            p => ApiError::Invalid(format!("{p}: {}", e.into_inner())),
+            p => ApiError::InvalidField(p, e.into_inner().to_string()),
         },
     )
 }

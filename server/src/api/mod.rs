@@ -9,6 +9,7 @@ mod auth_tests;
 pub mod catalog;
 pub mod device;
 pub mod error;
+pub mod exercises;
 pub mod guard;
 pub mod lab;
 pub mod live;
@@ -114,6 +115,9 @@ pub fn api() -> (Router<AppState>, serde_json::Value) {
         .routes(routes!(assessments::get))
         .routes(routes!(assessments::stop))
         .routes(routes!(assessments::accept))
+        .routes(routes!(exercises::exercises))
+        .routes(routes!(exercises::plan))
+        .routes(routes!(exercises::get_program, exercises::put_program))
         .routes(routes!(catalog::trajectories))
         .routes(routes!(catalog::preview))
         .routes(routes!(catalog::controllers))
@@ -121,6 +125,7 @@ pub fn api() -> (Router<AppState>, serde_json::Value) {
         .routes(routes!(lab::compare_controllers))
         .routes(routes!(sessions::create, sessions::list))
         .routes(routes!(sessions::get, sessions::patch, sessions::cancel))
+        .routes(routes!(sessions::repeat))
         .routes(routes!(sessions::start))
         .routes(routes!(sessions::stop))
         .routes(routes!(sessions::samples_csv))

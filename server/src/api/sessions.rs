@@ -11,6 +11,7 @@ use super::permissions::{
 use crate::model::{SessionBounds, Status};
 use crate::rt::control::{Motion, Run, Sample};
 use crate::rt::supervisor::SupervisorLimits;
+use crate::session::exercise::{ExerciseSpec, PlannedExercise};
 use crate::session::plan;
 use crate::store::samples::decode;
 use crate::store::sessions::{Filter, NewSession as StoredSession, Session, SessionNotes};
@@ -19,6 +20,7 @@ use axum::body::Body;
 use axum::extract::State;
 use axum::http::{StatusCode, header};
 use axum::response::{IntoResponse, Response};
+use carpal_control::controllers::ControllerKind;
 use serde::{Deserialize, Serialize};
 use std::fmt::Write as _;
 use utoipa::{IntoParams, ToSchema};
@@ -72,32 +74,177 @@ impl Paging {
     }
 }
 
-/// A session to schedule.
+/// A session to schedule: from `exercises` (a therapist's way: the trajectory and length
+/// follow from them and the patient's range), or from a `trajectory` and `duration_s`.
 #[derive(Deserialize, ToSchema)]
 #[serde(deny_unknown_fields)]
 pub struct NewSession {
     /// Whose session.
     pub patient_id: i64,
-    /// A catalogue name (`GET /trajectories`) or a trajectory object.
-    #[schema(value_type = Object)]
-    pub trajectory: serde_json::Value,
-    /// `dlfnn-ntsmc`, `rbfnn-smc`, `do-ismc` or `pid`.
-    pub controller: String,
+    /// The exercises, in order (one, or a program of up to 20; `GET /exercises`). Give this
+    /// or `trajectory`.
+    pub exercises: Option<Vec<ExerciseSpec>>,
+    /// A catalogue name (`GET /trajectories`) or a trajectory object. Give this or
+    /// `exercises`.
+    #[schema(value_type = Option<Object>)]
+    pub trajectory: Option<serde_json::Value>,
+    /// `dlfnn-ntsmc` (default), `rbfnn-smc`, `do-ismc` or `pid`.
+    pub controller: Option<String>,
     /// The controller's parameters (default: its tuned defaults, `GET /controllers`).
     #[schema(value_type = Option<Object>)]
     pub params: Option<serde_json::Value>,
-    /// Length (s), 1-1800.
+    /// Length (s), 1-1800: required with `trajectory`; with `exercises` it follows from them.
     #[schema(minimum = 1.0, maximum = 1800.0)]
-    pub duration_s: f64,
-    /// Constraint bounds.
-    pub bounds: SessionBounds,
-    /// When (RFC 3339; default now).
+    pub duration_s: Option<f64>,
+    /// Constraint bounds (default: on the tracking error, from the patient's range; see
+    /// `POST /exercises/plan`).
+    pub bounds: Option<SessionBounds>,
+    /// When (RFC 3339; default now). More than 5 minutes in the past is refused.
     pub scheduled_for: Option<String>,
 }
 
 fn parse_time(what: &str, s: &str) -> ApiResult<String> {
-    crate::store::parse_time(s)
-        .ok_or_else(|| ApiError::Invalid(format!("{what} must be an RFC 3339 time, got {s:?}")))
+    crate::store::parse_time(s).ok_or_else(|| {
+        ApiError::InvalidField(
+            what.to_owned(),
+            format!("must be an RFC 3339 time, got {s:?}"),
+        )
+    })
+}
+
+/// How far in the past a session may be scheduled (s): a session planned for 10:00 and entered
+/// at 10:03 is one about to happen, not a record of the past.
+pub const PAST_GRACE_S: i64 = 300;
+
+/// A time to schedule for: RFC 3339, and not more than [`PAST_GRACE_S`] ago.
+fn schedule_time(s: &str) -> ApiResult<String> {
+    let t = parse_time("scheduled_for", s)?;
+    let earliest = crate::store::format_time(
+        time::OffsetDateTime::now_utc() - time::Duration::seconds(PAST_GRACE_S),
+    );
+    if t < earliest {
+        return Err(ApiError::InvalidField(
+            "scheduled_for".into(),
+            format!(
+                "{s} is in the past; a session can be scheduled from {} minutes ago on",
+                PAST_GRACE_S / 60
+            ),
+        ));
+    }
+    Ok(t)
+}
+
+/// A session checked against its patient and ready to store (all but who and when).
+pub struct Checked {
+    trajectory: serde_json::Value,
+    exercises: Option<serde_json::Value>,
+    controller: String,
+    params: serde_json::Value,
+    duration_s: f64,
+    bounds: SessionBounds,
+}
+
+/// Check a session for `patient`: every field as the API documents it, and the trajectory
+/// inside the patient's safe range and the bounds. Errors name their field.
+pub fn check_session(
+    patient: &crate::store::patients::Patient,
+    exercises: Option<&[ExerciseSpec]>,
+    trajectory: Option<&serde_json::Value>,
+    duration_s: Option<f64>,
+    controller: Option<&str>,
+    params: Option<&serde_json::Value>,
+    bounds: Option<SessionBounds>,
+) -> ApiResult<Checked> {
+    let range = patient
+        .range()
+        .map_err(|e| ApiError::InvalidField("patient_id".into(), e))?;
+    let field = |f: &str| {
+        let f = f.to_owned();
+        move |e: String| ApiError::InvalidField(f.clone(), e)
+    };
+    let (trajectory, planned, duration_s, spec) = match (exercises, trajectory) {
+        (Some(_), Some(_)) => {
+            return Err(ApiError::InvalidField(
+                "trajectory".into(),
+                "give exercises or a trajectory, not both".into(),
+            ));
+        }
+        (None, None) => {
+            return Err(ApiError::InvalidField(
+                "exercises".into(),
+                "give exercises (GET /exercises) or a trajectory".into(),
+            ));
+        }
+        (Some(specs), None) => {
+            if duration_s.is_some() {
+                return Err(ApiError::InvalidField(
+                    "duration_s".into(),
+                    "a session of exercises lasts as long as they do: leave duration_s out".into(),
+                ));
+            }
+            let p = super::exercises::plan_for(patient, specs)?;
+            let spec = serde_json::to_value(&p.trajectory).unwrap_or_default();
+            let planned = serde_json::to_value(&p.exercises).unwrap_or_default();
+            (p.trajectory, Some(planned), p.duration_s, spec)
+        }
+        (None, Some(spec)) => {
+            let d = duration_s.ok_or_else(|| {
+                ApiError::InvalidField(
+                    "duration_s".into(),
+                    "a session with a trajectory needs duration_s".into(),
+                )
+            })?;
+            let (lo, hi) = plan::DURATION_RANGE_S;
+            if !(d.is_finite() && (lo..=hi).contains(&d)) {
+                return Err(ApiError::InvalidField(
+                    "duration_s".into(),
+                    format!("must be {lo}-{hi} s, got {d}"),
+                ));
+            }
+            let t = plan::trajectory(spec).map_err(field("trajectory"))?;
+            (t, None, d, spec.clone())
+        }
+    };
+    let controller = controller.unwrap_or(ControllerKind::DlfnnNtsmc.name());
+    let gains = plan::gains(controller, params).map_err(field("controller"))?;
+    let bounds = bounds.unwrap_or_else(|| crate::session::exercise::default_bounds(range));
+    bounds.validate(range).map_err(field("bounds"))?;
+    gains
+        .validate_for(&plan::loop_setup(&bounds))
+        .map_err(field("params"))?;
+    plan::check_in_range(&trajectory, duration_s, range).map_err(field("trajectory"))?;
+    plan::check_in_bounds(&trajectory, duration_s, &bounds).map_err(field("bounds"))?;
+    Ok(Checked {
+        trajectory: spec,
+        exercises: planned,
+        controller: controller.to_owned(),
+        params: plan::params_of(&gains),
+        duration_s,
+        bounds,
+    })
+}
+
+async fn store_session(
+    state: &AppState,
+    patient_id: i64,
+    c: Checked,
+    scheduled_for: String,
+    by: i64,
+) -> ApiResult<Session> {
+    Ok(state
+        .store
+        .create_session(&StoredSession {
+            patient_id,
+            trajectory: c.trajectory,
+            exercises: c.exercises,
+            controller: c.controller,
+            params: c.params,
+            duration_s: c.duration_s,
+            bounds: c.bounds,
+            scheduled_for,
+            created_by: by,
+        })
+        .await?)
 }
 
 /// Schedule a session.
@@ -108,45 +255,85 @@ pub async fn create(
     me: Allowed<ScheduleSessions>,
     ApiJson(body): ApiJson<NewSession>,
 ) -> ApiResult<(StatusCode, Json<Session>)> {
-    let patient = state
-        .store
-        .patient(body.patient_id)
-        .await?
-        .ok_or_else(|| ApiError::Invalid(format!("no patient {}", body.patient_id)))?;
-    let (lo, hi) = plan::DURATION_RANGE_S;
-    if !(body.duration_s.is_finite() && (lo..=hi).contains(&body.duration_s)) {
-        return Err(ApiError::Invalid(format!(
-            "duration_s must be {lo}-{hi} s, got {}",
-            body.duration_s
-        )));
-    }
-    let trajectory = plan::trajectory(&body.trajectory).map_err(ApiError::Invalid)?;
-    let gains = plan::gains(&body.controller, body.params.as_ref()).map_err(ApiError::Invalid)?;
-    let range = patient.range().map_err(ApiError::Invalid)?;
-    body.bounds.validate(range).map_err(ApiError::Invalid)?;
-    gains
-        .validate_for(&plan::loop_setup(&body.bounds))
-        .map_err(ApiError::Invalid)?;
-    plan::check_in_range(&trajectory, body.duration_s, range).map_err(ApiError::Invalid)?;
-    plan::check_in_bounds(&trajectory, body.duration_s, &body.bounds).map_err(ApiError::Invalid)?;
+    let patient = super::exercises::patient_in_body(&state, body.patient_id).await?;
+    let checked = check_session(
+        &patient,
+        body.exercises.as_deref(),
+        body.trajectory.as_ref(),
+        body.duration_s,
+        body.controller.as_deref(),
+        body.params.as_ref(),
+        body.bounds,
+    )?;
     let scheduled_for = match &body.scheduled_for {
-        Some(s) => parse_time("scheduled_for", s)?,
+        Some(s) => schedule_time(s)?,
         None => crate::store::now(),
     };
-    let params = plan::params_of(&gains);
-    let s = state
+    let s = store_session(&state, patient.id, checked, scheduled_for, me.user.id).await?;
+    Ok((StatusCode::CREATED, Json(s)))
+}
+
+/// When to repeat a session.
+#[derive(Deserialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct Repeat {
+    /// When (RFC 3339; default now). More than 5 minutes in the past is refused.
+    pub scheduled_for: Option<String>,
+}
+
+/// Schedule a session like session `id`: its exercises planned again in the patient's current
+/// range (so "80% of the range" follows the range as it changes), or its trajectory and length;
+/// its controller, parameters and bounds. An assessment cannot be repeated here.
+#[utoipa::path(post, path = "/sessions/{id}/repeat", params(("id" = i64, Path, description = "The session to repeat")), tag = "sessions",
+    request_body = Repeat,
+    responses((status = 201, body = Session), (status = 403, body = Problem), (status = 404, body = Problem),
+              (status = 409, body = Problem), (status = 422, body = Problem)))]
+pub async fn repeat(
+    State(state): State<AppState>,
+    me: Allowed<ScheduleSessions>,
+    Id(id): Id,
+    ApiJson(body): ApiJson<Repeat>,
+) -> ApiResult<(StatusCode, Json<Session>)> {
+    let old = find(&state, id).await?;
+    if old.kind != crate::model::Kind::Exercise {
+        return Err(ApiError::Conflict(format!(
+            "record {id} is an assessment: start a new one with POST /assessments"
+        )));
+    }
+    let patient = state
         .store
-        .create_session(&StoredSession {
-            patient_id: patient.id,
-            trajectory: body.trajectory,
-            controller: body.controller,
-            params,
-            duration_s: body.duration_s,
-            bounds: body.bounds,
-            scheduled_for,
-            created_by: me.user.id,
-        })
-        .await?;
+        .patient(old.patient_id)
+        .await?
+        .ok_or_else(|| ApiError::NotFound(format!("no patient {}", old.patient_id)))?;
+    let specs: Option<Vec<ExerciseSpec>> = match &old.exercises {
+        Some(v) => {
+            let planned: Vec<PlannedExercise> = serde_json::from_value(v.clone())
+                .map_err(|e| ApiError::Internal(format!("session {id}'s exercises: {e}")))?;
+            Some(planned.into_iter().map(|p| p.spec).collect())
+        }
+        None => None,
+    };
+    let checked = check_session(
+        &patient,
+        specs.as_deref(),
+        specs.is_none().then_some(&old.trajectory),
+        specs.is_none().then_some(old.duration_s),
+        Some(&old.controller),
+        Some(&old.params),
+        Some(old.bounds),
+    )
+    .map_err(|e| match e {
+        // The old session no longer fits: say so about it, not about a field of this body.
+        ApiError::InvalidField(f, m) => ApiError::Invalid(format!(
+            "session {id} cannot be repeated as it was: {f}: {m}"
+        )),
+        e => e,
+    })?;
+    let scheduled_for = match &body.scheduled_for {
+        Some(s) => schedule_time(s)?,
+        None => crate::store::now(),
+    };
+    let s = store_session(&state, patient.id, checked, scheduled_for, me.user.id).await?;
     Ok((StatusCode::CREATED, Json(s)))
 }
 
@@ -240,7 +427,7 @@ pub async fn get(
 #[derive(Deserialize, ToSchema)]
 #[serde(deny_unknown_fields)]
 pub struct Reschedule {
-    /// When (RFC 3339).
+    /// When (RFC 3339). More than 5 minutes in the past is refused.
     pub scheduled_for: String,
 }
 
@@ -263,7 +450,7 @@ pub async fn patch(
     ApiJson(body): ApiJson<Reschedule>,
 ) -> ApiResult<Json<Session>> {
     let s = find(&state, id).await?;
-    let t = parse_time("scheduled_for", &body.scheduled_for)?;
+    let t = schedule_time(&body.scheduled_for)?;
     if !state.store.reschedule(id, &t).await? {
         return Err(not_in(&s, "scheduled"));
     }

@@ -158,6 +158,60 @@ impl Store {
         row.map(Patient::try_from).transpose()
     }
 
+    /// A patient's program (JSON, an ordered list of exercises) and when it was last set;
+    /// `None` if there is no such patient, `Some((None, _))` if they have no program.
+    pub async fn program(
+        &self,
+        id: i64,
+    ) -> Result<Option<(Option<serde_json::Value>, String)>, Error> {
+        let row: Option<(Option<String>, String)> =
+            sqlx::query_as("SELECT program, updated_at FROM patients WHERE id = ?")
+                .bind(id)
+                .fetch_optional(self.pool())
+                .await?;
+        row.map(|(p, at)| {
+            let p = p
+                .map(|p| serde_json::from_str(&p).map_err(|e| Error::Decode(Box::new(e))))
+                .transpose()?;
+            Ok((p, at))
+        })
+        .transpose()
+    }
+
+    /// Set a patient's program (`None` clears it), with its audit entry; false if there is no
+    /// such patient.
+    pub async fn set_program(
+        &self,
+        id: i64,
+        program: Option<&serde_json::Value>,
+        by: i64,
+    ) -> Result<bool, Error> {
+        let mut tx = self.pool().begin().await?;
+        let at = now();
+        let n = sqlx::query("UPDATE patients SET program = ?, updated_at = ? WHERE id = ?")
+            .bind(program.map(json))
+            .bind(&at)
+            .bind(id)
+            .execute(&mut *tx)
+            .await?
+            .rows_affected();
+        if n == 0 {
+            return Ok(false);
+        }
+        sqlx::query(
+            "INSERT INTO audit (at, user_id, action, target, detail) VALUES (?, ?, ?, ?, ?)",
+        )
+        .bind(&at)
+        .bind(by)
+        .bind("set-program")
+        .bind(format!("patient:{id}"))
+        .bind(program.map(json))
+        .execute(&mut *tx)
+        .await?;
+        tx.commit().await?;
+        Ok(true)
+    }
+
     /// Patients whose code or notes contain `q` (case-insensitive, literally: `%` and `_` are
     /// characters, not wildcards; all without `q`), by code, with the total count before paging.
     pub async fn patients(

@@ -16,6 +16,10 @@ pub struct Session {
     /// program is in `assessment`).
     #[schema(value_type = Option<Object>)]
     pub trajectory: serde_json::Value,
+    /// The exercises it was scheduled from, as planned for the patient's range (the
+    /// trajectory is generated from them); null for a session given a trajectory.
+    #[schema(value_type = Option<Vec<crate::session::exercise::PlannedExercise>>)]
+    pub exercises: Option<serde_json::Value>,
     /// Controller name.
     pub controller: String,
     /// The controller's parameters.
@@ -99,6 +103,8 @@ pub struct NewSession {
     pub patient_id: i64,
     /// Trajectory spec.
     pub trajectory: serde_json::Value,
+    /// The exercises it is made from, as planned.
+    pub exercises: Option<serde_json::Value>,
     /// Controller name.
     pub controller: String,
     /// Its parameters.
@@ -157,6 +163,7 @@ struct Row {
     id: i64,
     patient_id: i64,
     trajectory: String,
+    exercises: Option<String>,
     controller: String,
     params: String,
     duration_s: f64,
@@ -192,6 +199,7 @@ impl TryFrom<Row> for Session {
             id: r.id,
             patient_id: r.patient_id,
             trajectory: decode(&r.trajectory)?,
+            exercises: r.exercises.as_deref().map(decode).transpose()?,
             controller: r.controller,
             params: decode(&r.params)?,
             duration_s: r.duration_s,
@@ -241,7 +249,7 @@ impl Session {
     }
 }
 
-const COLUMNS: &str = "id, patient_id, trajectory, controller, params, duration_s, bounds, \
+const COLUMNS: &str = "id, patient_id, trajectory, exercises, controller, params, duration_s, bounds, \
     scheduled_for, status, reason, created_by, created_at, started_at, ended_at, metrics, \
     outcomes, timing, samples, dropped_samples, kind, assessment, result, accepted_at, accepted_by, \
     notes";
@@ -250,12 +258,13 @@ impl Store {
     /// Schedule a session.
     pub async fn create_session(&self, s: &NewSession) -> Result<Session, Error> {
         let row: Row = sqlx::query_as(&format!(
-            "INSERT INTO sessions (patient_id, trajectory, controller, params, duration_s, bounds, \
-             scheduled_for, status, created_by, created_at) \
-             VALUES (?, ?, ?, ?, ?, ?, ?, 'scheduled', ?, ?) RETURNING {COLUMNS}"
+            "INSERT INTO sessions (patient_id, trajectory, exercises, controller, params, \
+             duration_s, bounds, scheduled_for, status, created_by, created_at) \
+             VALUES (?, ?, ?, ?, ?, ?, ?, ?, 'scheduled', ?, ?) RETURNING {COLUMNS}"
         ))
         .bind(s.patient_id)
         .bind(json(&s.trajectory))
+        .bind(s.exercises.as_ref().map(json))
         .bind(&s.controller)
         .bind(json(&s.params))
         .bind(s.duration_s)
