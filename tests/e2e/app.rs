@@ -348,6 +348,16 @@ pub fn assert_metrics_as_far_as_it_ran(s: &Value) {
     }
 }
 
+/// A samples CSV without its first line, the comment (`# Carpal session ...`).
+pub fn csv_table(text: &str) -> &str {
+    assert!(
+        text.starts_with("# Carpal session "),
+        "{}",
+        &text[..text.len().min(80)]
+    );
+    text.split_once('\n').map_or("", |(_, rest)| rest)
+}
+
 /// The example patient.
 pub fn example_patient(code: &str) -> Value {
     json!({"code": code, "notes": "right wrist, post-stroke",

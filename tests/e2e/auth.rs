@@ -395,11 +395,11 @@ fn a_researcher_reads_but_changes_nothing() {
     assert_eq!(csv.status, 200, "{}", csv.text);
     assert!(csv.content_type.starts_with("text/csv"), "{csv:?}");
     assert!(
-        csv.text.starts_with("k,t_s,theta_d_deg_FE"),
+        crate::app::csv_table(&csv.text).starts_with("k,t_s,theta_d_deg_FE"),
         "{}",
         &csv.text[..80]
     );
-    assert_eq!(csv.text.lines().count(), 1 + 1000);
+    assert_eq!(crate::app::csv_table(&csv.text).lines().count(), 1 + 1000);
     let before = snapshot(&app, &admin);
 
     let null = Value::Null;

@@ -26,7 +26,7 @@ fn running_session(app: &crate::app::App, t: &str, chunks: i64) -> (i64, i64) {
 fn stored_rows(app: &crate::app::App, t: &str, id: i64) -> usize {
     let csv = app.get(&format!("/sessions/{id}/samples.csv"), Some(t));
     assert_eq!(csv.status, 200);
-    csv.text.lines().count() - 1
+    crate::app::csv_table(&csv.text).lines().count() - 1
 }
 
 #[test]

@@ -13,6 +13,7 @@ mod login_flood;
 mod notes;
 mod outcomes;
 mod range;
+mod report;
 mod same_origin;
 mod sessions;
 mod storage;

@@ -36,7 +36,7 @@ fn run(app: &App, token: &str, patient: i64, seconds: f64) -> Value {
 
 /// A column of a samples CSV.
 fn column(csv: &str, name: &str) -> Vec<f64> {
-    let mut lines = csv.lines();
+    let mut lines = crate::app::csv_table(csv).lines();
     let header = lines.next().unwrap();
     let i = header.split(',').position(|c| c == name).unwrap();
     lines

@@ -238,7 +238,7 @@ fn answers_are_compressed_when_the_client_asks_and_decode_to_the_same_bytes() {
     let (status, h, csv) = app.get_bytes(&format!("/api/v1/sessions/{id}/samples.csv"), &ask);
     assert_eq!(status, 200);
     assert!(h.get("content-encoding").is_none(), "{h:?}");
-    assert!(csv.starts_with(b"k,t_s,"));
+    assert!(csv.starts_with(b"# Carpal session "));
     // The live WebSocket still upgrades with compression asked for (browsers ask).
     use tungstenite::client::IntoClientRequest;
     let mut req = format!("{}/api/v1/live", app.base.replace("http://", "ws://"))

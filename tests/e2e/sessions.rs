@@ -14,7 +14,8 @@ const METRIC_FIELDS: [&str; 6] = [
 ];
 
 fn csv_rows(text: &str) -> Vec<Vec<f64>> {
-    text.lines()
+    crate::app::csv_table(text)
+        .lines()
         .skip(1)
         .map(|l| l.split(',').map(|x| x.parse().expect("a number")).collect())
         .collect()
@@ -102,7 +103,7 @@ fn a_session_is_scheduled_started_watched_finished_and_kept() {
     let csv = app.get(&format!("/sessions/{id}/samples.csv"), Some(&t));
     assert_eq!(csv.status, 200);
     assert!(csv.content_type.starts_with("text/csv"));
-    assert!(csv.text.starts_with("k,t_s,theta_d_deg_FE,"));
+    assert!(crate::app::csv_table(&csv.text).starts_with("k,t_s,theta_d_deg_FE,"));
     let rows = csv_rows(&csv.text);
     assert_eq!(rows.len(), 20_000);
     assert!(rows.iter().enumerate().all(|(i, r)| r[0] == i as f64));

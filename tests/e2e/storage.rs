@@ -126,7 +126,10 @@ fn a_storage_failure_faults_the_session_and_counts_every_lost_sample() {
     );
     assert!(dropped > 0, "{s}");
     let csv = app.get(&format!("/sessions/{id}/samples.csv"), Some(&t));
-    assert_eq!(csv.text.lines().count() as i64 - 1, stored);
+    assert_eq!(
+        crate::app::csv_table(&csv.text).lines().count() as i64 - 1,
+        stored
+    );
     crate::app::assert_metrics_as_far_as_it_ran(&s);
 
     // Storage is back: the fault shows until a reset, then sessions run again.

@@ -33,7 +33,7 @@ onmessage = async (ev) => {
       inBucket = 0;
     };
     const line = (s) => {
-      if (!s) return;
+      if (!s || s[0] === '#') return; // the file's first line is a comment
       const f = s.split(',');
       if (!idx) {
         idx = names.map((nm) => f.indexOf(nm));

@@ -129,6 +129,7 @@ pub fn api() -> (Router<AppState>, serde_json::Value) {
         .routes(routes!(sessions::start))
         .routes(routes!(sessions::stop))
         .routes(routes!(sessions::samples_csv))
+        .routes(routes!(sessions::samples_decimated))
         .routes(routes!(sessions::notes))
         .routes(routes!(device::device))
         .routes(routes!(device::estop))

@@ -700,7 +700,44 @@ pub fn csv_header() -> String {
     h
 }
 
-/// Export a session's samples at full rate as CSV.
+/// A file name part from a patient code: letters, digits, `-` and `_` kept, the rest `_`.
+fn file_part(s: &str) -> String {
+    s.chars()
+        .map(|c| {
+            if c.is_ascii_alphanumeric() || c == '-' || c == '_' {
+                c
+            } else {
+                '_'
+            }
+        })
+        .collect()
+}
+
+/// What a session ran, in words: its exercises' summaries, or its trajectory's name.
+fn what_it_ran(s: &Session) -> String {
+    let planned: Option<Vec<PlannedExercise>> = s
+        .exercises
+        .as_ref()
+        .and_then(|v| serde_json::from_value(v.clone()).ok());
+    match planned {
+        Some(p) => p
+            .iter()
+            .map(|e| e.summary.as_str())
+            .collect::<Vec<_>>()
+            .join("; "),
+        None => match &s.trajectory {
+            serde_json::Value::String(name) => format!("trajectory {name}"),
+            t => format!(
+                "trajectory {}",
+                t.get("kind").and_then(|k| k.as_str()).unwrap_or("object")
+            ),
+        },
+    }
+}
+
+/// Export a session's samples at full rate as CSV, named `CODE_DATE_session-ID.csv`. Its first
+/// line is a comment (`# ...`: patient, start, what ran, controller, units); read it with
+/// `pandas.read_csv(f, comment="#")` or `polars.read_csv(f, comment_prefix="#")`.
 #[utoipa::path(get, path = "/sessions/{id}/samples.csv", params(("id" = i64, Path, description = "The id")), tag = "sessions",
     responses((status = 200, content_type = "text/csv", body = String), (status = 403, body = Problem),
               (status = 404, body = Problem)))]
@@ -709,7 +746,27 @@ pub async fn samples_csv(
     me: Allowed<ExportSamples>,
     Id(id): Id,
 ) -> ApiResult<Response> {
-    find(&state, id).await?;
+    let session = find(&state, id).await?;
+    let code = state
+        .store
+        .patient(session.patient_id)
+        .await?
+        .map_or_else(|| format!("patient-{}", session.patient_id), |p| p.code);
+    let started = session
+        .started_at
+        .clone()
+        .unwrap_or_else(|| session.scheduled_for.clone());
+    let comment = format!(
+        "# Carpal session {id}; patient {code}; started {started}; {}; controller {}; angles in \
+         deg, speeds in deg/s, pressures in bar, d_hat in deg/s^2\n",
+        what_it_ran(&session).replace('\n', " "),
+        session.controller
+    );
+    let filename = format!(
+        "{}_{}_session-{id}.csv",
+        file_part(&code),
+        started.get(..10).unwrap_or("undated")
+    );
     state
         .store
         .audit(
@@ -723,10 +780,11 @@ pub async fn samples_csv(
     // Chunks are read 10 at a time and written as they come: memory stays flat.
     let body = futures_util::stream::unfold(Some(-1i64), move |next| {
         let store = store.clone();
+        let comment = comment.clone();
         async move {
             let seq = next?;
             if seq < 0 {
-                return Some((Ok::<_, std::io::Error>(csv_header()), Some(0)));
+                return Some((Ok::<_, std::io::Error>(comment + &csv_header()), Some(0)));
             }
             match store.chunks(id, seq, 10).await {
                 Ok(chunks) if chunks.is_empty() => None,
@@ -755,10 +813,81 @@ pub async fn samples_csv(
             (header::CONTENT_TYPE, "text/csv; charset=utf-8".to_owned()),
             (
                 header::CONTENT_DISPOSITION,
-                format!("attachment; filename=\"session-{id}.csv\""),
+                format!("attachment; filename=\"{filename}\""),
             ),
         ],
         Body::from_stream(body),
     )
         .into_response())
+}
+
+/// Decimation settings.
+#[derive(Deserialize, IntoParams)]
+#[into_params(parameter_in = Query)]
+#[serde(deny_unknown_fields)]
+pub struct DecimatedQuery {
+    /// Columns (pixels) to draw, 2-4000, default 1200.
+    #[param(minimum = 2, maximum = 4000)]
+    pub columns: Option<usize>,
+}
+
+/// A session's samples decimated for plotting.
+#[derive(Serialize, ToSchema)]
+pub struct Decimated {
+    /// Samples read.
+    pub samples: usize,
+    /// Samples per column.
+    pub per_column: usize,
+    /// Per column its first and last time (s): two values per column.
+    pub t_s: Vec<f64>,
+    /// Per channel (`theta_deg_FE`, ... as the CSV's columns), per column its minimum and
+    /// maximum, the earlier of the two first: two values per column.
+    pub channels: std::collections::BTreeMap<String, Vec<f64>>,
+}
+
+/// A session's samples as min/max per column, for a report's plots: every excursion of the
+/// full-rate series, without downloading it.
+#[utoipa::path(get, path = "/sessions/{id}/samples/decimated", params(("id" = i64, Path, description = "The id"), DecimatedQuery), tag = "sessions",
+    responses((status = 200, body = Decimated), (status = 400, body = Problem), (status = 403, body = Problem),
+              (status = 404, body = Problem), (status = 422, body = Problem)))]
+pub async fn samples_decimated(
+    State(state): State<AppState>,
+    _me: Allowed<ExportSamples>,
+    Id(id): Id,
+    ApiQuery(q): ApiQuery<DecimatedQuery>,
+) -> ApiResult<Json<Decimated>> {
+    let columns = q.columns.unwrap_or(1200);
+    if !(2..=4000).contains(&columns) {
+        return Err(ApiError::InvalidField(
+            "columns".into(),
+            format!("must be 2-4000, got {columns}"),
+        ));
+    }
+    find(&state, id).await?;
+    let total = state.store.sample_count(id).await?.max(0) as usize;
+    let names: Vec<String> = Sample::COLUMNS
+        .iter()
+        .flat_map(|f| ["FE", "AA", "PS"].map(|j| format!("{f}_{j}")))
+        .collect();
+    let mut d = crate::session::decimate::Decimator::new(total, columns, names.len());
+    let mut seq = 0;
+    let mut samples = 0;
+    loop {
+        let chunks = state.store.chunks(id, seq, 10).await?;
+        let Some(last) = chunks.last() else { break };
+        seq = last.seq + 1;
+        for c in &chunks {
+            for s in decode(c.k0 as u64, &c.data) {
+                d.push(s.t_s, s.columns().into_iter().flatten().copied());
+                samples += 1;
+            }
+        }
+    }
+    let d = d.finish();
+    Ok(Json(Decimated {
+        samples,
+        per_column: d.per_column(),
+        t_s: d.t_s,
+        channels: names.into_iter().zip(d.channels).collect(),
+    }))
 }

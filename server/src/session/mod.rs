@@ -2,6 +2,7 @@
 //! thread (commands in; e-stop, start and stop with their acknowledgements), and the
 //! [`recorder`] drains the thread's samples and events into the store and the live stream.
 
+pub mod decimate;
 pub mod exercise;
 pub mod outcomes;
 pub mod plan;

@@ -1,0 +1,111 @@
+//! A session's samples decimated for plotting: each channel's minimum and maximum per pixel
+//! column, in the order they occurred, so a line through them draws every excursion of the full
+//! series (as the dashboard's CSV worker did in the browser, from the whole CSV).
+
+/// Min/max per column of `per` consecutive samples, for `t` and each channel.
+pub struct Decimator {
+    per: usize,
+    in_bucket: usize,
+    first_t: f64,
+    last_t: f64,
+    /// (min, index of min, max, index of max) per channel in the current column.
+    acc: Vec<(f64, usize, f64, usize)>,
+    /// Per column: the first and last time.
+    pub t_s: Vec<f64>,
+    /// Per channel, per column: its min and max, the earlier first.
+    pub channels: Vec<Vec<f64>>,
+}
+
+impl Decimator {
+    /// For `total` samples of `n` channels drawn as at most `columns` columns.
+    pub fn new(total: usize, columns: usize, n: usize) -> Self {
+        let per = total.div_ceil(columns.max(1)).max(1);
+        let cols = total.div_ceil(per);
+        Decimator {
+            per,
+            in_bucket: 0,
+            first_t: 0.0,
+            last_t: 0.0,
+            acc: vec![(f64::INFINITY, 0, f64::NEG_INFINITY, 0); n],
+            t_s: Vec::with_capacity(2 * cols),
+            channels: (0..n).map(|_| Vec::with_capacity(2 * cols)).collect(),
+        }
+    }
+
+    /// Samples per column.
+    pub fn per_column(&self) -> usize {
+        self.per
+    }
+
+    /// One sample: its time and its channels' values.
+    pub fn push(&mut self, t_s: f64, values: impl IntoIterator<Item = f64>) {
+        if self.in_bucket == 0 {
+            self.first_t = t_s;
+            self.acc.fill((f64::INFINITY, 0, f64::NEG_INFINITY, 0));
+        }
+        self.last_t = t_s;
+        let i = self.in_bucket;
+        for (a, v) in self.acc.iter_mut().zip(values) {
+            if v < a.0 {
+                (a.0, a.1) = (v, i);
+            }
+            if v > a.2 {
+                (a.2, a.3) = (v, i);
+            }
+        }
+        self.in_bucket += 1;
+        if self.in_bucket == self.per {
+            self.flush();
+        }
+    }
+
+    fn flush(&mut self) {
+        if self.in_bucket == 0 {
+            return;
+        }
+        self.t_s.extend([self.first_t, self.last_t]);
+        for (out, &(lo, lo_at, hi, hi_at)) in self.channels.iter_mut().zip(&self.acc) {
+            out.extend(if lo_at <= hi_at { [lo, hi] } else { [hi, lo] });
+        }
+        self.in_bucket = 0;
+    }
+
+    /// Close the last, partial column.
+    pub fn finish(mut self) -> Self {
+        self.flush();
+        self
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn each_column_keeps_its_extremes_in_the_order_they_came() {
+        // 10 samples, 3 columns: 4 + 4 + 2.
+        let mut d = Decimator::new(10, 3, 2);
+        assert_eq!(d.per_column(), 4);
+        let ramp = [5.0, 1.0, 9.0, 3.0, 0.0, 8.0, 2.0, 2.0, 7.0, -1.0];
+        for (k, &v) in ramp.iter().enumerate() {
+            d.push(k as f64, [v, -v]);
+        }
+        let d = d.finish();
+        assert_eq!(d.t_s, vec![0.0, 3.0, 4.0, 7.0, 8.0, 9.0]);
+        // Column 1: min 1 (2nd) before max 9 (3rd); column 2: min 0 before max 8; column 3:
+        // max 7 before min -1.
+        assert_eq!(d.channels[0], vec![1.0, 9.0, 0.0, 8.0, 7.0, -1.0]);
+        assert_eq!(d.channels[1], vec![-1.0, -9.0, 0.0, -8.0, -7.0, 1.0]);
+    }
+
+    #[test]
+    fn fewer_samples_than_columns_keep_every_sample() {
+        let mut d = Decimator::new(3, 1000, 1);
+        for k in 0..3 {
+            d.push(k as f64, [k as f64]);
+        }
+        let d = d.finish();
+        assert_eq!(d.per_column(), 1);
+        assert_eq!(d.channels[0], vec![0.0, 0.0, 1.0, 1.0, 2.0, 2.0]);
+    }
+}
