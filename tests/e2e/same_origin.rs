@@ -188,6 +188,32 @@ fn every_api_answer_says_no_store() {
 }
 
 #[test]
+fn the_dashboards_files_are_versioned_and_kept_for_a_year_and_its_page_is_asked_for_each_time() {
+    let app = spawn_app();
+    let (status, h, index) = app.get_bytes("/", &[]);
+    assert_eq!(status, 200);
+    assert_eq!(h["cache-control"], "no-cache");
+    let index = String::from_utf8(index).unwrap();
+    let at = index
+        .find("src=\"/v/")
+        .expect("a versioned script in index.html");
+    let script = index[at + 5..].split('"').next().unwrap().to_owned();
+    assert!(script.ends_with("/js/app.js"), "{script}");
+    let (status, h, body) = app.get_bytes(&script, &[]);
+    assert_eq!(status, 200);
+    assert_eq!(h["cache-control"], "public, max-age=31536000, immutable");
+    // The same file as by its plain path, which is revalidated.
+    let (_, h, plain) = app.get_bytes("/js/app.js", &[]);
+    assert_eq!(body, plain);
+    assert_eq!(h["cache-control"], "no-cache");
+    // A module it imports, relative to it, is in the same version.
+    let api = script.replace("/js/app.js", "/js/api.js");
+    assert_eq!(app.get_bytes(&api, &[]).0, 200);
+    // Another version is not served under this one's rules.
+    assert_eq!(app.get_bytes("/v/0123456789abcdef/js/app.js", &[]).0, 404);
+}
+
+#[test]
 fn answers_are_compressed_when_the_client_asks_and_decode_to_the_same_bytes() {
     use std::io::Read;
     let app = spawn_app();

@@ -56,21 +56,74 @@ fn content_type(path: &str) -> &'static str {
     }
 }
 
-/// The file at `path` (`/` is index.html), if it is one of the dashboard's.
-pub fn lookup(path: &str) -> Option<(&'static str, &'static [u8])> {
-    let rel = match path.trim_start_matches('/') {
-        "" => "index.html",
-        p => p,
+/// The version of the dashboard's files: a hash of all of them, so any change to any file
+/// gives every file a new URL (`/v/VERSION/js/app.js`), and a browser may keep each URL for a
+/// year without asking again.
+pub fn version() -> &'static str {
+    static VERSION: std::sync::LazyLock<String> = std::sync::LazyLock::new(|| {
+        use std::hash::{Hash, Hasher};
+        // SipHash with fixed keys: the same files give the same version in every process.
+        let mut h = std::hash::DefaultHasher::new();
+        FILES.hash(&mut h);
+        format!("{:016x}", h.finish())
+    });
+    &VERSION
+}
+
+/// index.html with its references to the files made versioned (`"/js/` becomes
+/// `"/v/VERSION/js/`); the modules' relative imports then resolve inside the version too.
+fn index_html() -> &'static [u8] {
+    static INDEX: std::sync::LazyLock<Vec<u8>> = std::sync::LazyLock::new(|| {
+        let raw = FILES
+            .iter()
+            .find(|(p, _)| *p == "index.html")
+            .map_or(&b""[..], |(_, b)| b);
+        let mut html = String::from_utf8_lossy(raw).into_owned();
+        for dir in ["css", "js", "vendor"] {
+            html = html.replace(&format!("\"/{dir}/"), &format!("\"/v/{}/{dir}/", version()));
+        }
+        html.into_bytes()
+    });
+    &INDEX
+}
+
+/// How long a browser may keep a file.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Caching {
+    /// Ask again every time (index.html, and files by their unversioned path).
+    Revalidate,
+    /// Keep it: its URL names this version of the files.
+    Immutable,
+}
+
+/// The file at `path` (`/` is index.html, `/v/VERSION/...` a file of this version), if it is
+/// one of the dashboard's: its content type, body and caching.
+pub fn lookup(path: &str) -> Option<(&'static str, &'static [u8], Caching)> {
+    let path = path.trim_start_matches('/');
+    let (rel, caching) = match path.strip_prefix("v/") {
+        Some(rest) => {
+            // Only this version: a file of another under this URL would be kept for a year.
+            let rest = rest.strip_prefix(version())?.strip_prefix('/')?;
+            (rest, Caching::Immutable)
+        }
+        None => (path, Caching::Revalidate),
     };
+    if rel.is_empty() || rel == "index.html" {
+        return Some((
+            "text/html; charset=utf-8",
+            index_html(),
+            Caching::Revalidate,
+        ));
+    }
     FILES
         .iter()
         .find(|(p, _)| *p == rel)
-        .map(|&(p, body)| (content_type(p), body))
+        .map(|&(p, body)| (content_type(p), body, caching))
 }
 
 /// The fallback for every path the API does not route: a dashboard file, or a 404 problem.
 pub async fn serve(method: Method, uri: Uri) -> Response {
-    let Some((ctype, body)) = lookup(uri.path()) else {
+    let Some((ctype, body, caching)) = lookup(uri.path()) else {
         return ApiError::NotFound("no such route".into()).into_response();
     };
     if method != Method::GET && method != Method::HEAD {
@@ -79,8 +132,14 @@ pub async fn serve(method: Method, uri: Uri) -> Response {
     let mut res = (StatusCode::OK, body).into_response();
     let h = res.headers_mut();
     h.insert(header::CONTENT_TYPE, HeaderValue::from_static(ctype));
-    // The files change with the binary: revalidate rather than run a stale page.
-    h.insert(header::CACHE_CONTROL, HeaderValue::from_static("no-cache"));
+    h.insert(
+        header::CACHE_CONTROL,
+        HeaderValue::from_static(match caching {
+            // The files change with the binary: revalidate rather than run a stale page.
+            Caching::Revalidate => "no-cache",
+            Caching::Immutable => "public, max-age=31536000, immutable",
+        }),
+    );
     h.insert(
         header::CONTENT_SECURITY_POLICY,
         HeaderValue::from_static(CSP),
@@ -131,8 +190,34 @@ mod tests {
     }
 
     #[test]
+    fn versioned_paths_are_immutable_and_index_html_points_at_them() {
+        let v = version();
+        assert_eq!(v.len(), 16);
+        let (_, body, c) = lookup(&format!("/v/{v}/js/app.js")).unwrap();
+        assert_eq!(c, Caching::Immutable);
+        assert_eq!(body, lookup("/js/app.js").unwrap().1);
+        assert_eq!(lookup("/js/app.js").unwrap().2, Caching::Revalidate);
+        assert!(
+            lookup("/v/0000000000000000/js/app.js").is_none(),
+            "another version"
+        );
+        assert!(lookup(&format!("/v/{v}")).is_none());
+        let (_, index, c) = lookup("/").unwrap();
+        assert_eq!(c, Caching::Revalidate);
+        let index = std::str::from_utf8(index).unwrap();
+        assert!(
+            index.contains(&format!("src=\"/v/{v}/js/app.js\"")),
+            "{index}"
+        );
+        assert!(
+            !index.contains("\"/js/") && !index.contains("\"/css/"),
+            "{index}"
+        );
+    }
+
+    #[test]
     fn paths_map_to_files_with_their_content_types() {
-        let (t, body) = lookup("/").unwrap();
+        let (t, body, _) = lookup("/").unwrap();
         assert_eq!(t, "text/html; charset=utf-8");
         assert!(
             std::str::from_utf8(body)
