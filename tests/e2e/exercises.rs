@@ -101,6 +101,15 @@ fn a_session_of_exercises_moves_the_wrist_to_the_planned_share_of_its_range() {
         "{}",
         done["outcomes"]
     );
+    // Progress names the exercise, for the patient page's filter.
+    let progress = app
+        .get(&format!("/patients/{patient}/progress"), Some(&admin))
+        .expect(200);
+    assert_eq!(
+        progress["sessions"][0]["exercises"],
+        json!(["flexion-extension"])
+    );
+    assert_eq!(progress["sessions"][0]["trajectory_kind"], "min-jerk");
 }
 
 #[test]

@@ -276,6 +276,9 @@ pub struct SessionPoint {
     pub status: crate::model::Status,
     /// The trajectory's kind (`group1`, `min-jerk`, …).
     pub trajectory_kind: String,
+    /// The exercises it ran, by name (`flexion-extension`, …), in order; empty for a session
+    /// given a trajectory.
+    pub exercises: Vec<String>,
     /// Planned length (s).
     pub duration_s: f64,
     /// Per joint (FE, AA, PS): `rom_reached_deg` [min, max], `repetitions`, `active_time_s`,
@@ -351,6 +354,16 @@ impl SessionPoint {
             trajectory_kind: crate::session::plan::trajectory(&s.trajectory)
                 .map_or("", |t| t.name())
                 .to_owned(),
+            exercises: s
+                .exercises
+                .as_ref()
+                .and_then(|v| v.as_array())
+                .map(|a| {
+                    a.iter()
+                        .filter_map(|e| e["spec"]["exercise"].as_str().map(str::to_owned))
+                        .collect()
+                })
+                .unwrap_or_default(),
             duration_s: s.duration_s,
             pain_before: notes.and_then(|n| n.pain_before),
             pain_after: notes.and_then(|n| n.pain_after),
