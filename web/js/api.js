@@ -50,3 +50,10 @@ export function rangeText(limits, j) {
   const d = (x) => +x.toFixed(1);
   return `${d(lo)}…${d(hi)}° · ${d(limits.theta_v_max_deg_s[j])}°/s`;
 }
+
+// A length in minutes and seconds ("4 min 20 s").
+export function lengthText(s) {
+  s = Math.round(s);
+  const m = Math.floor(s / 60);
+  return m ? `${m} min${s % 60 ? ` ${s % 60} s` : ''}` : `${s} s`;
+}
