@@ -76,6 +76,25 @@ pub struct ServeArgs {
           default_value_t = DEFAULT_LATE_MAX_PER_WINDOW,
           value_parser = clap::value_parser!(u32).range(1..=500))]
     pub late_periods_max: u32,
+    /// The dashboard signs a user out after this many minutes without input (warning a minute
+    /// before), never while a session runs on the robot; 0: never (docs/dashboard.md).
+    #[arg(long, env = "CARPAL_IDLE_LOGOUT_MIN", default_value_t = DEFAULT_IDLE_LOGOUT_MIN,
+          value_parser = clap::value_parser!(u32).range(0..=1440))]
+    pub idle_logout_min: u32,
+    /// The same in seconds, in place of `--idle-logout-min`: for tests.
+    #[arg(long, env = "CARPAL_IDLE_LOGOUT_S", hide = true,
+          value_parser = clap::value_parser!(u32).range(0..=86_400))]
+    pub idle_logout_s: Option<u32>,
+}
+
+/// The default of `--idle-logout-min`.
+pub const DEFAULT_IDLE_LOGOUT_MIN: u32 = 15;
+
+impl ServeArgs {
+    /// The dashboard's idle logout in seconds (0: never).
+    pub fn idle_logout_s(&self) -> u32 {
+        self.idle_logout_s.unwrap_or(self.idle_logout_min * 60)
+    }
 }
 
 /// What `--sim-patient` takes.
@@ -213,6 +232,7 @@ pub async fn serve(args: ServeArgs) -> Result<(), String> {
         shutdown,
         lab: Arc::new(tokio::sync::Semaphore::new(1)),
         audits: audits.clone(),
+        idle_logout_s: args.idle_logout_s(),
     };
     tokio::task::spawn_blocking(auth::prepare_dummy_hash);
     tokio::spawn(auth::purge_tokens_periodically(

@@ -423,9 +423,23 @@ pub async fn logout(State(state): State<AppState>, me: CurrentUser) -> ApiResult
     Ok((StatusCode::NO_CONTENT, [(header::SET_COOKIE, cookie)]).into_response())
 }
 
+/// Who is signed in, with what the dashboard needs to know for them.
+#[derive(Serialize, ToSchema)]
+pub struct Me {
+    /// The user.
+    #[serde(flatten)]
+    pub user: User,
+    /// The dashboard signs out after this many seconds without input (warning a minute
+    /// before), never while a session runs on the robot; 0: never (`--idle-logout-min`).
+    pub idle_logout_s: u32,
+}
+
 /// Who am I.
 #[utoipa::path(get, path = "/me", tag = "auth",
-    responses((status = 200, body = User), (status = 401, body = super::error::Problem)))]
-pub async fn me(me: CurrentUser) -> Json<User> {
-    Json(me.user)
+    responses((status = 200, body = Me), (status = 401, body = super::error::Problem)))]
+pub async fn me(State(state): State<AppState>, me: CurrentUser) -> Json<Me> {
+    Json(Me {
+        user: me.user,
+        idle_logout_s: state.idle_logout_s,
+    })
 }

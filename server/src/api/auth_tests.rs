@@ -44,6 +44,7 @@ async fn state(logins_per_minute: u32) -> (AppState, tempfile::TempDir) {
         tokens: Arc::new(auth::TokenCache::default()),
         shutdown: tokio::sync::watch::channel(false).1,
         lab: Arc::new(tokio::sync::Semaphore::new(1)),
+        idle_logout_s: 900,
     };
     (state, dir)
 }
@@ -234,4 +235,17 @@ async fn the_eleventh_login_revokes_the_oldest_token() {
             StatusCode::OK
         );
     }
+}
+
+/// `GET /me` names the user and tells the dashboard its idle logout (`--idle-logout-min`).
+#[tokio::test]
+async fn me_tells_the_dashboard_its_idle_logout() {
+    let (state, _dir) = state(100).await;
+    let (_, reply) = login(&state, "admin", PASSWORD).await;
+    let token = reply["token"].as_str().unwrap().to_owned();
+    let (status, me) = call(&state, "GET", "/me", Some(&token), Value::Null).await;
+    assert_eq!(status, StatusCode::OK, "{me}");
+    assert_eq!(me["username"], "admin");
+    assert_eq!(me["role"], "admin");
+    assert_eq!(me["idle_logout_s"], 900);
 }

@@ -59,6 +59,8 @@ pub struct AppState {
     pub lab: Arc<tokio::sync::Semaphore>,
     /// Audit entries written after the answer (the e-stop's), retried until written.
     pub audits: Arc<crate::store::audit_queue::AuditQueue>,
+    /// The dashboard's idle logout (s; 0: never), told to it by `GET /me`.
+    pub idle_logout_s: u32,
 }
 
 #[derive(OpenApi)]
