@@ -10,7 +10,8 @@ export const ADMIN_PASSWORD = 'admin-password-1';
 
 // extra: more `carpal serve` arguments (e.g. ['--device', 'serial:/dev/pts/3']).
 export async function startServer({ clock = 'virtual', extra = [] } = {}) {
-  const bin = process.env.CARPAL_BIN || join(ROOT, 'target', 'debug', 'carpal');
+  // run.sh builds into CARGO_TARGET_DIR when it is set.
+  const bin = process.env.CARPAL_BIN || join(process.env.CARGO_TARGET_DIR || join(ROOT, 'target'), 'debug', 'carpal');
   const dir = mkdtempSync(join(tmpdir(), 'carpal-browser-'));
   const db = join(dir, 'carpal.db');
   const child = spawn(bin, ['serve', '--bind', '127.0.0.1:0', '--clock', clock, '--db', db, ...extra], {

@@ -2,7 +2,7 @@
 // robot, temporary database). Screenshots of each page go to artifacts/.
 import { test, before, after } from 'node:test';
 import assert from 'node:assert/strict';
-import { mkdirSync, mkdtempSync, rmSync, writeFileSync } from 'node:fs';
+import { mkdirSync, mkdtempSync, readFileSync, rmSync, writeFileSync } from 'node:fs';
 import { tmpdir } from 'node:os';
 import { join } from 'node:path';
 import { chromium } from 'playwright-core';
@@ -16,6 +16,15 @@ const apiRequests = []; // every request the page (and its workers) made to the 
 // A full page load of a route (a hash-only change to the current URL would not re-render).
 const open = async (hash) => { await page.goto(`${server.base}/?load=${Date.now()}#${hash}`); };
 const shot = (name) => page.screenshot({ path: join(ART, `${name}.png`), fullPage: true });
+// axe-core, evaluated in the page through DevTools (the page's CSP, script-src 'self', refuses
+// an inline script tag, and a page needs no file of the tests' own).
+const AXE = readFileSync(join(ROOT, 'tests', 'browser', 'node_modules', 'axe-core', 'axe.min.js'), 'utf8');
+// axe's violations on the page now, as "impact id: target, target" lines.
+async function axeRun() {
+  if (!await page.evaluate(() => typeof window.axe === 'object')) await page.evaluate(AXE);
+  const r = await page.evaluate(() => window.axe.run(document, { resultTypes: ['violations'] }));
+  return r.violations.map((v) => ({ id: v.id, impact: v.impact, targets: v.nodes.map((n) => n.target.join(' ')) }));
+}
 
 before(async () => {
   server = await startServer({ clock: 'virtual' });
@@ -407,6 +416,89 @@ test('the dashboard', { timeout: 300000 }, async (t0) => {
     assert.match(await page.textContent('h2:has(+ .outcome-trends)'), /Outcomes over 1 completed session/);
     await shot('11-history-with-assessment');
     await admin.call('POST', '/estop');
+  });
+
+  await t.test('axe-core finds no critical or serious violation on any view at 1366x768', async () => {
+    await page.setViewportSize({ width: 1366, height: 768 });
+    const pid = (code) => admin.call('GET', `/patients?q=${code}`).then((r) => r.json.items.find((p) => p.code === code).id);
+    const assessPid = await pid('P-ASSESS');
+    const aid = (await admin.call('GET', `/patients/${assessPid}/sessions?limit=500`)).json.items
+      .find((x) => x.kind !== 'exercise' && x.status === 'completed').id;
+    const found = [];
+    // Known, and not this branch's to fix: web/js/views/setup.js is another engineer's file
+    // while it changes on main. Its bound fields need a label each (`aria-label`, e.g.
+    // "FE error bound θ̄ (deg)"). Listed here exactly, so that anything else still fails.
+    const KNOWN = { setup: { label: ['#bound-theta-FE', '#bound-omega-FE', '#bound-theta-AA', '#bound-omega-AA', '#bound-theta-PS', '#bound-omega-PS'] } };
+    const check = async (name) => {
+      for (const v of await axeRun()) {
+        const known = KNOWN[name]?.[v.id];
+        const rest = known ? v.targets.filter((x) => !known.includes(x)) : v.targets;
+        if (known) console.log(`axe ${name}: known ${v.impact} ${v.id}, to fix in setup.js: ${v.targets.filter((x) => known.includes(x)).join(', ')}`);
+        if (!rest.length) continue;
+        if (['critical', 'serious'].includes(v.impact)) found.push(`${name}: ${v.impact} ${v.id}: ${rest.join(', ')}`);
+        else console.log(`axe ${name}: ${v.impact} ${v.id} (${v.targets.length}): ${v.targets.slice(0, 4).join(', ')}`);
+      }
+    };
+    await page.click('#logout');
+    await page.waitForSelector('form.login');
+    await check('login');
+    await login('admin', ADMIN_PASSWORD);
+    await admin.call('POST', '/device/reset');
+    const views = [
+      ['today', '/today', '#view h1'],
+      ['patients', '/patients', 'tr[data-patient]'],
+      ['patient form', `/patients/${patientId}/edit`, '#save-patient'],
+      ['history', `/history/${patientId}`, `tr[data-session="${sessionId}"]`],
+      ['history with trends', `/history/${assessPid}`, '.outcome-trends canvas'],
+      ['setup', `/setup?patient=${patientId}`, '.preview canvas'],
+      ['report', `/report/${sessionId}`, '.plot-grid.report canvas'],
+      ['assessment start', `/assessment/new?patient=${assessPid}`, '#assess-passive-rom'],
+      ['assessment result', `/assessment/${aid}`, 'tr[data-joint="FE"]'],
+      ['users', '/users', '#users tr[data-user="admin"]'],
+      ['lab', '/lab', '#lab-form'],
+    ];
+    for (const [name, route, ready] of views) {
+      await open(route);
+      await page.waitForSelector(ready);
+      await check(name);
+    }
+    await page.fill('#lab-duration', '2');
+    await page.click('#run-compare');
+    await page.waitForSelector('#lab-table thead th:nth-child(3)');
+    await check('lab result');
+    // The live view of a running session, then the same page after its E-STOP.
+    const run = (await admin.call('POST', '/sessions', { patient_id: patientId, trajectory: 'group1', controller: 'dlfnn-ntsmc',
+      duration_s: 1800, bounds: { target: 'error', theta_max_deg: { FE: 5, AA: 5, PS: 5 }, theta_v_max_deg_s: { FE: 10, AA: 10, PS: 10 } } })).json;
+    assert.equal((await admin.call('POST', `/sessions/${run.id}/start`)).status, 200);
+    // The next steps expect a latched E-STOP: sent whatever happens here.
+    try {
+      await open(`/live/${run.id}`);
+      await page.waitForFunction(() => Number(document.querySelector('#counters')?.dataset.received) > 0);
+      await page.waitForSelector('#running:not([hidden])');
+      await check('live');
+      // Every plot of the live view is above the fold at 1366x768; the therapist may hide some.
+      const below = () => page.$$eval('.plot-grid.live .plot', (els) => els.filter((e) => e.checkVisibility())
+        .filter((e) => e.getBoundingClientRect().bottom > innerHeight).map((e) => `${e.dataset.plot} ${Math.round(e.getBoundingClientRect().bottom)}`));
+      assert.deepEqual(await below(), [], 'live plots below the fold at 1366x768');
+      assert.equal(await page.locator('.plot-grid.live .plot').count(), 7);
+      await page.screenshot({ path: join(ART, '12-live-1366.png') });
+      await page.click('#show-error');
+      assert.equal(await page.getAttribute('#show-error', 'aria-pressed'), 'false');
+      assert.equal(await page.isVisible('[data-plot="error-FE"]'), false);
+      assert.ok(await page.isVisible('[data-plot="track-FE"]') && await page.isVisible('[data-plot="dp"]'));
+      assert.deepEqual(await below(), []);
+      await page.screenshot({ path: join(ART, '12b-live-1366-no-error.png') });
+      await page.click('#show-error');
+      assert.equal(await page.isVisible('[data-plot="error-FE"]'), true);
+      assert.match(await page.textContent('[data-plot="track-FE"] .plot-summary'), /^FE: θ and θd over [\d.]+ s: θ FE from /);
+    } finally {
+      await admin.call('POST', '/estop');
+    }
+    await page.waitForSelector('#live-ended:not([hidden])');
+    await page.waitForSelector('#device-banner:not([hidden])');
+    await check('live, e-stopped');
+    await page.setViewportSize({ width: 1600, height: 1000 });
+    assert.deepEqual(found, [], `axe violations:\n${found.join('\n')}`);
   });
 
   await t.test('a database that refuses writes shows STORAGE FAULT and the session faulted; the banner goes once it recovers', async () => {

@@ -47,14 +47,55 @@ export function plot(el, { title, xLabel = 's', yLabel = '', series, bands, heig
     bands,
   };
   const u = new uPlot(opts, data || [[], ...series.map(() => [])], el);
+  // A screen reader gets the plot as words: what it shows and its key numbers, kept up to date
+  // (at most once a second for a live plot).
+  el.setAttribute('role', 'figure');
+  el.setAttribute('aria-label', title);
+  const summary = document.createElement('p');
+  summary.className = 'sr-only plot-summary';
+  el.append(summary);
+  const say = () => { summary.textContent = describe(title, xLabel, yLabel, time, series, u.data); };
+  let said = 0;
+  let later = 0;
+  const setData = u.setData.bind(u);
+  u.setData = (d, resetScales) => {
+    setData(d, resetScales);
+    const wait = said + 1000 - Date.now();
+    if (wait <= 0) { said = Date.now(); say(); } else if (!later) later = setTimeout(() => { later = 0; said = Date.now(); say(); }, wait);
+  };
+  say();
   const ro = new ResizeObserver(() => {
     const w = Math.max(240, el.clientWidth);
-    if (Math.abs(w - u.width) > 2) u.setSize({ width: w, height });
+    // The height as it is now (a view may have fitted it to the screen).
+    if (Math.abs(w - u.width) > 2) u.setSize({ width: w, height: u.height });
   });
   ro.observe(el);
-  u.dispose = () => { ro.disconnect(); u.destroy(); };
+  u.dispose = () => { ro.disconnect(); clearTimeout(later); u.destroy(); };
   return u;
 }
 
 // A flat line at v (a gap throughout for a null v).
 export const constant = (x, v) => { if (v == null) return new Array(x.length).fill(null); const a = new Float64Array(x.length); a.fill(v); return a; };
+
+// "FE: θ and θd over 20 s: θ from −18.2 to 3.1 deg; θd from −20.0 to 20.0 deg." A constant
+// series (a bound) is its value; one with no value is left out.
+export function describe(title, xLabel, yLabel, time, series, data) {
+  const x = data?.[0] || [];
+  const xs = [...x].filter(Number.isFinite);
+  if (!xs.length) return `${title}: no data yet.`;
+  const unit = yLabel === '°' ? ' deg' : yLabel ? ` ${yLabel}` : '';
+  const fmt = (v, span) => v.toFixed(span >= 10 ? 1 : span >= 1 ? 2 : 3).replace('-', '−');
+  const over = time
+    ? `from ${new Date(xs[0] * 1000).toLocaleDateString()} to ${new Date(xs[xs.length - 1] * 1000).toLocaleDateString()}`
+    : xLabel === 's' ? `over ${fmt(xs[xs.length - 1] - xs[0], 10)} s` : `over ${xLabel} ${xs[0]} to ${xs[xs.length - 1]}`;
+  const parts = [];
+  series.forEach((s, i) => {
+    let lo = Infinity;
+    let hi = -Infinity;
+    for (const v of data[i + 1] || []) if (v !== null && Number.isFinite(v)) { if (v < lo) lo = v; if (v > hi) hi = v; }
+    if (lo > hi) return;
+    const span = hi - lo;
+    parts.push(span === 0 ? `${s.label} ${fmt(lo, Math.abs(lo))}${unit}` : `${s.label} from ${fmt(lo, span)} to ${fmt(hi, span)}${unit}`);
+  });
+  return `${title} ${over}: ${parts.length ? parts.join('; ') : 'no values'}.`;
+}

@@ -28,7 +28,7 @@ export async function render(main, { parts, app }) {
   const assessments = all.filter((s) => s.kind !== 'exercise').reverse();
   if (assessments.length) {
     main.append(h('h2', `Assessments (${assessments.length})`), h('div.scroll', h('table.list.assessments',
-      h('thead', h('tr', ['When', 'Kind', 'Status', 'FE', 'AA', 'PS', ''].map((c) => h('th', c)))),
+      h('thead', h('tr', ['When', 'Kind', 'Status', 'FE', 'AA', 'PS'].map((c) => h('th', c)), h('th', h('span.sr-only', 'Actions')))),
       h('tbody', assessments.map((a) => h('tr', { dataset: { assessment: a.id } },
         h('td', fmtDateTime(a.started_at || a.scheduled_for)),
         h('td', a.kind),
@@ -109,7 +109,7 @@ export async function render(main, { parts, app }) {
     main.append(h('div.scroll', h('table.list.history',
       h('thead',
         h('tr', h('th', { rowSpan: 2 }, 'When'), h('th', { rowSpan: 2 }, 'Trajectory'), h('th', { rowSpan: 2 }, 'Controller'),
-          h('th', { rowSpan: 2 }, 'Status'), h('th', { colSpan: 3 }, 'RMSE (°)'), h('th', { colSpan: 3 }, 'e_m (°)'), h('th', { colSpan: 3 }, 't_s (s)'), h('th', { rowSpan: 2 }, '')),
+          h('th', { rowSpan: 2 }, 'Status'), h('th', { colSpan: 3 }, 'RMSE (°)'), h('th', { colSpan: 3 }, 'e_m (°)'), h('th', { colSpan: 3 }, 't_s (s)'), h('th', { rowSpan: 2 }, h('span.sr-only', 'Actions'))),
         h('tr', [0, 1, 2].flatMap(() => JOINTS.map((j) => h('th.num', j))))),
       h('tbody', sessions.slice().reverse().map((s) => h('tr', { dataset: { session: s.id } },
         h('td', fmtDateTime(s.started_at || s.scheduled_for)),

@@ -119,7 +119,7 @@ function table(title, runs) {
   const color = (i) => CTRL_COLORS[i % CTRL_COLORS.length];
   return h('table.list.lab-table#lab-table',
     h('caption', title),
-    h('thead', h('tr', h('th', { colspan: 2 }, ''), runs.map((r, i) => h('th.num', { dataset: { controller: r.controller } },
+    h('thead', h('tr', h('th', { colspan: 2 }, h('span.sr-only', 'Joint and metric')), runs.map((r, i) => h('th.num', { dataset: { controller: r.controller } },
       swatch(color(i)), r.title)))),
     JOINTS.map((j) => h('tbody', { dataset: { joint: j } }, METRICS.map(([k, label, d], m) => h('tr', { dataset: { metric: k } },
       m === 0 ? h('th.joint', { rowspan: METRICS.length }, j) : null,

@@ -34,7 +34,7 @@ export async function render(main, { parts, app }) {
   const clock = h('div.big-number#elapsed', '00:00');
   const counters = h('div.counters#counters');
   const ended = h('div.ended#live-ended', { role: 'alert', hidden: true });
-  const readout = h('table.readout', h('thead', h('tr', h('th', ''), JOINTS.map((j) => h('th', j)))),
+  const readout = h('table.readout', h('thead', h('tr', h('th', h('span.sr-only', 'Signal')), JOINTS.map((j) => h('th', j)))),
     h('tbody', ['θd (°)', 'θ (°)', 'e (°)', 'ΔP (bar)'].map((label, r) => h('tr', h('th', label),
       JOINTS.map((j) => h('td.num', { id: `ro-${r}-${j}` }, '—'))))));
   const stopBtn = can(app.user, 'run') ? h('button.secondary#stop-session', {

@@ -38,7 +38,7 @@ async function list(main, app, q) {
     h('div.view-head', h('h1', 'Patients ', count),
       can(app.user, 'editPatients') ? h('a.button.primary#new-patient', { href: '#/patients/new' }, 'New patient') : null),
     h('div.search', search),
-    h('table.list', h('thead', h('tr', ['Code', 'Notes', 'Safe range (min…max · θ̄v)', ''].map((c) => h('th', c)))), body));
+    h('table.list', h('thead', h('tr', ['Code', 'Notes', 'Safe range (min…max · θ̄v)'].map((c) => h('th', c)), h('th', h('span.sr-only', 'Actions')))), body));
   await load();
   search.focus();
 }

@@ -31,7 +31,7 @@ export async function render(main, { app }) {
   const rowProblem = problemBox();
   rowProblem.id = 'users-problem';
   main.append(h('h1', 'Users'),
-    h('table.list#users', h('thead', h('tr', h('th', 'User'), h('th', 'Role'), h('th', ''))),
+    h('table.list#users', h('thead', h('tr', h('th', 'User'), h('th', 'Role'), h('th', h('span.sr-only', 'Actions')))),
       h('tbody', users.map((u) => userRow(u, app.user, rowProblem)))),
     rowProblem,
     h('h2', 'New user'),
