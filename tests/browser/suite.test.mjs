@@ -51,6 +51,28 @@ after(async () => {
   if (profile) rmSync(profile, { recursive: true, force: true });
 });
 
+// The report as printed: the content, none of the page's controls; and as a PDF.
+async function printReport() {
+  await page.emulateMedia({ media: 'print' });
+  try {
+    const shown = await page.evaluate(() => {
+      const sel = ['#top', '#nav', '#estop', '#device-banner', '#storage-banner', '#toast', '#idle-warning', '#csv-download', '#save-notes', '#engineering'];
+      const displayed = (el) => el && getComputedStyle(el).display !== 'none' && el.checkVisibility();
+      return { chrome: sel.filter((s) => displayed(document.querySelector(s))),
+        buttons: [...document.querySelectorAll('#view button, #view .button')].filter(displayed).map((b) => b.outerHTML.slice(0, 60)),
+        content: ['#view h1', 'dl.summary', '#outcomes', '.plot-grid.report'].filter((s) => !displayed(document.querySelector(s))) };
+    });
+    assert.deepEqual(shown, { chrome: [], buttons: [], content: [] }, 'printed: the report, no controls');
+    await shot('08b-report-print');
+    const pdf = await page.pdf({ path: join(ART, 'report.pdf'), preferCSSPageSize: true, printBackground: true });
+    assert.equal(pdf.subarray(0, 5).toString(), '%PDF-');
+    const pages = (pdf.toString('latin1').match(/\/Type\s*\/Page[^s]/g) || []).length;
+    assert.ok(pages >= 1 && pages <= 6, `${pages} pages`);
+  } finally {
+    await page.emulateMedia({ media: null });
+  }
+}
+
 async function login(username, password) {
   await open(`/login`);
   await page.fill('#username', username);
@@ -221,7 +243,7 @@ test('the dashboard', { timeout: 300000 }, async (t0) => {
 
   await t.test('the report shows the metrics the API reports, the plots and the CSV', async () => {
     await page.click('#open-report');
-    await page.waitForSelector('#metrics');
+    await page.waitForSelector('#metrics', { state: 'attached' });
     const s = (await admin.call('GET', `/sessions/${sessionId}`)).json;
     assert.ok(s.metrics, 'the stopped session has metrics');
     for (const key of ['rmse_deg', 'e_m_deg', 't_s_s', 'max_abs_u_bar']) {
@@ -257,6 +279,13 @@ test('the dashboard', { timeout: 300000 }, async (t0) => {
     await shot('08-report');
     // The "Notes saved" toast stays on this page: the next page opens without it.
     assert.ok(await page.isVisible('#toast'));
+    // The engineer's figures are folded away; the plots say in words what they show.
+    assert.equal(await page.getAttribute('#engineering', 'open'), null, 'engineering detail closed by default');
+    assert.equal(await page.textContent('#engineering summary'), 'Engineering detail (timing, tracking)');
+    assert.equal(await page.isVisible('#timing'), false);
+    assert.match(await page.textContent('[data-plot="report-track-FE"] .plot-summary'), /^FE: θ and θd over [\d.]+ s: θ from −?[\d.]+ to −?[\d.]+ deg; θd from /);
+    assert.equal(await page.getAttribute('[data-plot="report-track-FE"]', 'role'), 'figure');
+    await printReport();
     await open('/today');
     assert.ok(await page.isHidden('#toast'));
   });

@@ -41,18 +41,16 @@ export async function render(main, { parts, app }) {
   // An assessment's result is on its own page; outcomes are an exercise's.
   if (s.kind === 'exercise') main.append(outcomesTable(s));
 
-  if (s.metrics) {
-    main.append(h('h2', 'Tracking metrics'), h('table.list.metrics#metrics',
+  // The engineer's figures (the paper's tracking metrics, the loop's timing in µs), folded away:
+  // a therapist reads the outcomes and the plots, and they are not printed.
+  main.append(h('details.engineering#engineering', h('summary', 'Engineering detail (timing, tracking)'),
+    s.metrics ? [h('h2', 'Tracking metrics'), h('table.list.metrics#metrics',
       h('thead', h('tr', h('th', 'metric'), JOINTS.map((j) => h('th.num', j)))),
       h('tbody', METRICS.map(([k, label, d]) => h('tr', { dataset: { metric: k } }, h('th', label),
-        JOINTS.map((j) => h('td.num', { dataset: { joint: j } }, num(s.metrics[j]?.[k], d))))))));
-  } else {
-    main.append(h('p.empty', s.status === 'running' ? 'The session is still running; metrics come when it ends.' : 'No metrics for this session.'));
-  }
-  if (s.timing) {
-    main.append(h('h2', 'Control loop timing'), h('table.list.timing#timing',
-      h('tbody', TIMING.map(([k, label, d]) => h('tr', h('th', label), h('td.num', num(s.timing[k], d)))))));
-  }
+        JOINTS.map((j) => h('td.num', { dataset: { joint: j } }, num(s.metrics[j]?.[k], d)))))))]
+      : h('p.empty', s.status === 'running' ? 'The session is still running; metrics come when it ends.' : 'No metrics for this session.'),
+    s.timing ? [h('h2', 'Control loop timing'), h('table.list.timing#timing',
+      h('tbody', TIMING.map(([k, label, d]) => h('tr', h('th', label), h('td.num', num(s.timing[k], d))))))] : null));
 
   const plots = [];
   let worker = null;
