@@ -293,30 +293,58 @@ test('the dashboard', { timeout: 300000 }, async (t0) => {
   await t.test('E-STOP stays in view and covers no control at every width from 360 to 1920 px', async () => {
     // A hit-test: E-STOP lies inside the viewport, nothing covers it, and no control of the
     // header lies under it; scrolled to the end, no control of the page either.
-    for (const width of [360, 390, 768, 930, 1024, 1160, 1279, 1280, 1366, 1600, 1920]) {
+    const hitTest = () => page.evaluate(() => {
+      const e = document.getElementById('estop').getBoundingClientRect();
+      const out = [];
+      if (e.left < 0 || e.top < 0 || e.right > innerWidth || e.bottom > innerHeight) out.push(`outside the viewport: ${JSON.stringify(e)}`);
+      for (const [x, y] of [[e.left + 6, e.top + 6], [e.right - 6, e.top + 6], [e.left + 6, e.bottom - 6], [e.right - 6, e.bottom - 6], [(e.left + e.right) / 2, (e.top + e.bottom) / 2]]) {
+        if (!document.getElementById('estop').contains(document.elementFromPoint(x, y))) out.push(`covered at ${x},${y} by ${document.elementFromPoint(x, y)?.outerHTML.slice(0, 80)}`);
+      }
+      const under = (sel) => [...document.querySelectorAll(sel)].filter((c) => {
+        if (c.closest('#estop') || !c.checkVisibility()) return false;
+        const r = c.getBoundingClientRect();
+        return r.width > 0 && r.left < e.right && r.right > e.left && r.top < e.bottom && r.bottom > e.top;
+      }).map((c) => c.outerHTML.slice(0, 80));
+      out.push(...under('header a, header button'));
+      // Nothing runs wider than the screen: the header, its controls, the page.
+      const top = document.getElementById('top');
+      if (top.scrollWidth > top.clientWidth) out.push(`the header overflows: ${top.scrollWidth} > ${top.clientWidth}`);
+      for (const c of top.querySelectorAll('a, button, #whoami')) {
+        const r = c.getBoundingClientRect();
+        if (c.checkVisibility() && (r.left < 0 || r.right > innerWidth)) out.push(`off the screen: ${c.outerHTML.slice(0, 80)}`);
+      }
+      if (document.documentElement.scrollWidth > innerWidth) out.push(`the page scrolls sideways: ${document.documentElement.scrollWidth} > ${innerWidth}`);
+      scrollTo(0, document.documentElement.scrollHeight);
+      out.push(...under('main a, main button, main input, main select, main textarea'));
+      scrollTo(0, 0);
+      return out;
+    });
+    for (const width of [360, 390, 699, 700, 768, 930, 1024, 1160, 1279, 1280, 1366, 1600, 1920]) {
       await page.setViewportSize({ width, height: 800 });
       for (const route of ['/today', `/history/${patientId}`]) {
         await open(route);
         await page.waitForSelector('#view h1');
-        const found = await page.evaluate(() => {
-          const e = document.getElementById('estop').getBoundingClientRect();
-          const out = [];
-          if (e.left < 0 || e.top < 0 || e.right > innerWidth || e.bottom > innerHeight) out.push(`outside the viewport: ${JSON.stringify(e)}`);
-          for (const [x, y] of [[e.left + 6, e.top + 6], [e.right - 6, e.top + 6], [e.left + 6, e.bottom - 6], [e.right - 6, e.bottom - 6], [(e.left + e.right) / 2, (e.top + e.bottom) / 2]]) {
-            if (!document.getElementById('estop').contains(document.elementFromPoint(x, y))) out.push(`covered at ${x},${y} by ${document.elementFromPoint(x, y)?.outerHTML.slice(0, 80)}`);
-          }
-          const under = (sel) => [...document.querySelectorAll(sel)].filter((c) => {
-            if (c.closest('#estop') || !c.checkVisibility()) return false;
-            const r = c.getBoundingClientRect();
-            return r.width > 0 && r.left < e.right && r.right > e.left && r.top < e.bottom && r.bottom > e.top;
-          }).map((c) => c.outerHTML.slice(0, 80));
-          out.push(...under('header a, header button'));
-          scrollTo(0, document.documentElement.scrollHeight);
-          out.push(...under('main a, main button, main input, main select, main textarea'));
-          scrollTo(0, 0);
-          return out;
-        });
-        assert.deepEqual(found, [], `${width} px, ${route}`);
+        const narrow = width < 700;
+        // Below 700 px a menu button holds the nav, the user and Log out; above, they show.
+        assert.equal(await page.isVisible('#menu-button'), narrow, `${width} px: the menu button`);
+        assert.equal(await page.isVisible('#nav a[href="#/patients"]'), !narrow, `${width} px: the nav`);
+        assert.deepEqual(await hitTest(), [], `${width} px, ${route}`);
+        if (narrow) {
+          await page.click('#menu-button');
+          assert.equal(await page.getAttribute('#menu-button', 'aria-expanded'), 'true');
+          assert.equal(await page.getAttribute('#menu-button', 'aria-controls'), 'menu');
+          assert.ok(await page.isVisible('#nav a[href="#/patients"]') && await page.isVisible('#logout'), 'the open menu shows the nav and Log out');
+          // Its links are light on the header's dark background.
+          const { fg, bg } = await page.$eval('#nav a[href="#/patients"]', (a) => ({ fg: getComputedStyle(a).color, bg: getComputedStyle(a).backgroundColor }));
+          assert.notEqual(bg, 'rgba(0, 0, 0, 0)', `the link has its own background (${fg} on ${bg})`);
+          assert.deepEqual(await hitTest(), [], `${width} px, ${route}, the menu open`);
+          if (route === '/today') await shot(`07c-menu-${width}`);
+          // A page opened from the menu closes it.
+          await page.click('#nav a[href="#/patients"]');
+          await page.waitForSelector('#patient-search');
+          assert.equal(await page.getAttribute('#menu-button', 'aria-expanded'), 'false');
+          assert.equal(await page.isVisible('#nav a[href="#/patients"]'), false);
+        }
       }
       if (width === 1024 || width === 390) await shot(`07b-estop-${width}`);
     }

@@ -189,6 +189,8 @@ async function route() {
   const view = ROUTES[name];
   if (app.cleanup) { try { app.cleanup(); } catch { /* ignore */ } app.cleanup = null; }
   renderChrome();
+  // A page opened from the menu closes it.
+  document.getElementById('menu-button').setAttribute('aria-expanded', 'false');
   // A toast belongs to the page it was raised on: it must not cover the next page's fields.
   hideToast();
   const main = document.getElementById('view');
@@ -255,6 +257,9 @@ async function boot() {
   });
   document.getElementById('estop').addEventListener('click', estop);
   document.getElementById('logout').addEventListener('click', logout);
+  // Narrow screens (app.css): the menu button shows and hides the nav, the user and Log out.
+  const menu = document.getElementById('menu-button');
+  menu.addEventListener('click', () => menu.setAttribute('aria-expanded', String(menu.getAttribute('aria-expanded') !== 'true')));
   // The hash is the router's: the skip link moves the focus without following its href.
   document.getElementById('skip').addEventListener('click', (e) => { e.preventDefault(); document.getElementById('view').focus(); });
   // Capture phase: Space/Escape reach the E-STOP before any focused control.

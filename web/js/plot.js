@@ -29,10 +29,11 @@ export function plot(el, { title, xLabel = 's', yLabel = '', series, bands, heig
         },
       },
     },
-    legend: { live: false },
+    legend: { show: !compact, live: false },
     cursor: { drag: { x: true, y: false } },
     axes: [
-      { label: xLabel, stroke: '#374151', grid: { stroke: '#e5e7eb' }, font: '14px system-ui', labelFont: '14px system-ui' },
+      compact ? { stroke: '#374151', grid: { stroke: '#e5e7eb' }, font: '14px system-ui', size: 30 }
+        : { label: xLabel, stroke: '#374151', grid: { stroke: '#e5e7eb' }, font: '14px system-ui', labelFont: '14px system-ui' },
       { label: yLabel, stroke: '#374151', grid: { stroke: '#e5e7eb' }, font: '14px system-ui', labelFont: '14px system-ui', size: 60 },
     ],
     series: [{ label: xLabel }, ...series.map((s) => ({

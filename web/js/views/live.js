@@ -45,11 +45,27 @@ export async function render(main, { parts, app }) {
   }, 'Stop session') : null;
 
   const grid = h('div.plot-grid.live');
+  // Which plots to show (for this tab): toggle buttons, not checkboxes, since Space is E-STOP
+  // on this page and Enter presses a button.
+  const show = app.liveShow || (app.liveShow = { track: true, error: true, dp: true });
+  const toggles = h('div.plot-toggles#plot-toggles', { role: 'group', 'aria-label': 'Plots shown' }, h('span.muted', 'Show '),
+    [['track', 'θ and θd'], ['error', 'error e'], ['dp', 'ΔP']].map(([k, label]) => h(`button.secondary.toggle#show-${k}`, {
+      type: 'button',
+      'aria-pressed': String(show[k]),
+      onclick: (ev) => {
+        show[k] = !show[k];
+        ev.currentTarget.setAttribute('aria-pressed', String(show[k]));
+        layout();
+      },
+    }, label)));
   main.append(
     h('div.view-head', h('h1', `Session ${id}`, p ? h('span.muted', ` · ${p.code}`) : null, h('span.muted', ` · ${trajName(s.trajectory)} · ${s.controller}`)),
       h('div.buttons', stopBtn)),
-    h('div.live-strip', stateEl, h('div', clock, h('small.muted', ` of ${fmtDuration(s.duration_s)}`)), readout, counters),
-    ended, grid);
+    ended,
+    // From 1280 px the strip is a column beside the plots (app.css), so they fit the screen.
+    h('div.live-body',
+      h('div.live-strip', stateEl, h('div', clock, h('small.muted', ` of ${fmtDuration(s.duration_s)}`)), readout, counters, toggles, key()),
+      grid));
 
   const plots = [];
   const track = [];
@@ -59,7 +75,7 @@ export async function render(main, { parts, app }) {
     grid.append(el);
     const series = [{ label: `θ ${name}`, stroke: COLORS[name], width: 3 }, { label: `θd ${name}`, stroke: COLORS.ref, dash: [8, 4] }];
     if (!errBounds) series.push({ label: '+θ̄', stroke: COLORS.bound, width: 1 }, { label: '−θ̄', stroke: COLORS.bound, width: 1 });
-    const u = plot(el, { title: `${name}: θ and θd`, yLabel: '°', series, height: 200, minSpan: 2,
+    const u = plot(el, { title: `${name}: θ and θd`, yLabel: '°', series, height: 200, minSpan: 2, compact: true,
       bands: errBounds ? undefined : [{ series: [3, 4], fill: COLORS.band }] });
     track.push(u); plots.push(u);
     u.j = j;
@@ -69,15 +85,39 @@ export async function render(main, { parts, app }) {
     grid.append(el);
     const series = [{ label: `e ${name}`, stroke: COLORS[name] }];
     if (errBounds) series.push({ label: '+θ̄', stroke: COLORS.bound, width: 1 }, { label: '−θ̄', stroke: COLORS.bound, width: 1 });
-    const u = plot(el, { title: `${name}: error e = θ − θd`, yLabel: '°', series, height: 200, minSpan: 2,
+    const u = plot(el, { title: `${name}: error e = θ − θd`, yLabel: '°', series, height: 200, minSpan: 2, compact: true,
       bands: errBounds ? [{ series: [2, 3], fill: COLORS.band }] : undefined });
     err.push(u); plots.push(u);
     u.j = j;
   }
   const dpEl = h('div.plot.wide', { dataset: { plot: 'dp' } });
   grid.append(dpEl);
-  const dp = plot(dpEl, { title: 'ΔP (ū, bar)', yLabel: 'bar', series: JOINTS.map((j) => ({ label: j, stroke: COLORS[j] })), height: 200, minSpan: 0.5 });
+  const dp = plot(dpEl, { title: 'ΔP (ū, bar)', yLabel: 'bar', series: JOINTS.map((j) => ({ label: j, stroke: COLORS[j] })), height: 200, minSpan: 0.5, compact: true });
   plots.push(dp);
+  dp.group = 'dp';
+  track.forEach((u) => { u.group = 'track'; });
+  err.forEach((u) => { u.group = 'error'; });
+
+  // The chosen plots, as tall as the screen lets every row of them be seen at once (within
+  // 110-200 px); in one column (a narrow screen) at their full height.
+  function layout() {
+    for (const u of plots) u.root.parentElement.hidden = !show[u.group];
+    const shown = plots.filter((u) => show[u.group]);
+    if (!shown.length) return;
+    const oneColumn = getComputedStyle(grid).gridTemplateColumns.split(' ').length === 1;
+    const rows = new Set(shown.map((u) => u.group)).size;
+    const el = shown[0].root.parentElement;
+    const chrome = el.getBoundingClientRect().height - shown[0].height; // title, padding
+    // uPlot sizes itself a moment after it is made: measure once it has.
+    if (chrome < 0) { requestAnimationFrame(layout); return; }
+    const gap = parseFloat(getComputedStyle(grid).rowGap) || 0;
+    const room = innerHeight - (grid.getBoundingClientRect().top + scrollY) - 12;
+    const fit = Math.floor((room - gap * (rows - 1)) / rows - chrome);
+    const height = oneColumn ? 200 : Math.max(110, Math.min(200, fit));
+    for (const u of shown) if (u.height !== height) u.setSize({ width: u.width, height });
+  }
+  layout();
+  addEventListener('resize', layout);
 
   function showState(status, reason) {
     stateEl.replaceChildren(h('span.label', 'State'), statusBadge(status, reason));
@@ -91,6 +131,7 @@ export async function render(main, { parts, app }) {
       ended.replaceChildren(h('strong', what), h('span', reason ? ` ${reason}` : ''),
         h('a.button.primary#open-report', { href: `#/report/${id}` }, 'Open report'));
       stopBtn?.remove();
+      layout();
     }
   }
   showState(s.status, s.reason);
@@ -106,7 +147,7 @@ export async function render(main, { parts, app }) {
       pending = true;
       // Columns as wide as the narrow plots' pixels (min and max each), also for the wide ΔP plot:
       // a third of the points to draw at 1600 px, with every excursion still shown.
-      app.worker.postMessage({ type: 'snap', width: Math.max(200, grid.firstChild.clientWidth), windowS: WINDOW_S, since: drawn });
+      app.worker.postMessage({ type: 'snap', width: Math.max(200, (plots.find((u) => show[u.group] && u !== dp) || dp).root.parentElement.clientWidth), windowS: WINDOW_S, since: drawn });
     }
   }
   function onSnap(m) {
@@ -159,11 +200,19 @@ export async function render(main, { parts, app }) {
   const poll = setInterval(() => { if (['running', 'scheduled'].includes(stateEl.dataset.status)) check(); }, 2000);
   raf = requestAnimationFrame(frame);
   return () => {
+    removeEventListener('resize', layout);
     clearInterval(poll);
     cancelAnimationFrame(raf);
     app.listeners.delete(listener);
     plots.forEach((u) => u.dispose());
   };
+}
+
+// The plots' key, once for all of them (they have no legend of their own, to fit the screen).
+function key() {
+  const swatch = (c, cls = '') => { const el = h(`span.swatch${cls}`); el.style.backgroundColor = c; return el; };
+  return h('p.plot-key#plot-key', JOINTS.map((j) => [swatch(COLORS[j]), `${j} `]),
+    h('br'), 'solid θ (or e), dashed θd, ', swatch(COLORS.bound, '.thin'), ' ±θ̄ with its band');
 }
 
 // The serial link's counters (GET /device, refreshed every 3 s); nothing for the simulated robot.
