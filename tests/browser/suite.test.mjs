@@ -782,3 +782,59 @@ test('the dashboard', { timeout: 300000 }, async (t0) => {
     assert.ok(unanswered.length <= 3, `requests that never settled: ${unanswered.join(', ')}`);
   });
 });
+
+// The idle logout on its own server (a 6 s setting: the warning at 3 s, the logout at 6 s) and
+// its own browser, so the suite above is never signed out.
+test('idle logout: a warning with Stay signed in, then sign-out; never while a session runs', { timeout: 120000 }, async () => {
+  const srv = await startServer({ clock: 'virtual', extra: ['--idle-logout-s', '6'] });
+  const browser = await chromium.launch({ executablePath: process.env.CHROMIUM || '/usr/bin/chromium', headless: true, args: CHROMIUM_ARGS });
+  try {
+    const boss = await apiClient(srv.base, 'admin', ADMIN_PASSWORD);
+    assert.equal((await boss.call('GET', '/me')).json.idle_logout_s, 6);
+    const p = await (await browser.newContext({ viewport: { width: 1366, height: 768 } })).newPage();
+    p.setDefaultTimeout(15000);
+    const signIn = async () => {
+      await p.goto(`${srv.base}/?load=${Date.now()}#/login`);
+      await p.fill('#username', 'admin');
+      await p.fill('#password', ADMIN_PASSWORD);
+      await p.click('form.login button[type=submit]');
+      await p.waitForSelector('#whoami .user-name');
+    };
+    await signIn();
+    // No input: the warning comes, with the time left; Stay signed in keeps the session.
+    await p.waitForSelector('#idle-warning:not([hidden])', { timeout: 8000 });
+    assert.match(await p.textContent('#idle-warning'), /signed out in \d+ s/);
+    assert.equal(await p.evaluate(() => document.activeElement?.id), 'stay-signed-in');
+    assert.ok(await p.isVisible('#estop'), 'E-STOP stays in reach');
+    await p.screenshot({ path: join(ART, '13-idle-warning.png') });
+    await p.click('#stay-signed-in');
+    assert.ok(await p.isHidden('#idle-warning'));
+    assert.ok(await p.isVisible('#whoami .user-name'), 'still signed in');
+    // Then nothing: signed out, and the sign-in page says why; the token is revoked.
+    await p.waitForSelector('form.login', { timeout: 10000 });
+    assert.match(await p.textContent('#login-note'), /Signed out after 6 s without input/);
+    assert.equal(await p.evaluate(async () => (await fetch('/api/v1/me', { credentials: 'same-origin' })).status), 401);
+    assert.ok(await p.isHidden('#estop'));
+
+    // A session on the robot: no warning and no logout, however long; after its end, the idle
+    // time counts again.
+    const pat = (await boss.call('POST', '/patients', { code: 'P-IDLE', notes: '',
+      limits: { theta_max_deg: { FE: 40, AA: 30, PS: 40 }, theta_v_max_deg_s: { FE: 100, AA: 100, PS: 100 } } })).json;
+    const s = (await boss.call('POST', '/sessions', { patient_id: pat.id, trajectory: 'group1', controller: 'dlfnn-ntsmc',
+      duration_s: 1800, bounds: { target: 'error', theta_max_deg: { FE: 5, AA: 5, PS: 5 }, theta_v_max_deg_s: { FE: 10, AA: 10, PS: 10 } } })).json;
+    await signIn();
+    assert.equal((await boss.call('POST', `/sessions/${s.id}/start`)).status, 200);
+    await p.waitForSelector('#running:not([hidden])');
+    for (let i = 0; i < 10; i++) {
+      await p.waitForTimeout(1000);
+      assert.ok(await p.isHidden('#idle-warning'), `no warning while the session runs (${i + 1} s)`);
+    }
+    assert.equal((await boss.call('GET', `/sessions/${s.id}`)).json.status, 'running', 'the session ran all along');
+    assert.ok(await p.isVisible('#whoami .user-name'), 'still signed in after 10 s without input');
+    await boss.call('POST', '/estop');
+    await p.waitForSelector('form.login', { timeout: 15000 });
+  } finally {
+    await browser.close();
+    await srv.stop();
+  }
+});

@@ -211,17 +211,58 @@ async function route() {
 }
 
 export async function signedIn(user) {
-  app.user = user;
+  // The login's answer names the user; GET /me adds the dashboard's settings (idle logout).
+  app.user = user.idle_logout_s === undefined ? await get('/me') : user;
+  idle.last = Date.now();
   startWorker();
   await refreshDevice();
 }
 
-export async function logout() {
+// why: a line for the sign-in page (after an idle logout).
+export async function logout(why) {
   try { await api('POST', '/auth/logout', {}); } catch { /* the session is gone either way */ }
   app.user = null;
   app.device = null;
+  app.loginNote = typeof why === 'string' ? why : null;
+  showIdleWarning(false);
   stopWorker();
   navigate('#/login');
+}
+
+// Idle logout (GET /me's idle_logout_s, `carpal serve --idle-logout-min`; 0: never): after that
+// long without input the page signs out, with a warning a minute before (half the time for a
+// setting under 2 minutes) that offers "Stay signed in". Never while a session or an assessment
+// runs on the robot: the device state (polled every 3 s, asked again before signing out) counts
+// as activity. The warning is not modal: E-STOP stays in reach.
+const idle = { last: Date.now(), checking: false };
+function onInput() {
+  // While the warning shows, only its button keeps the user signed in.
+  if (document.getElementById('idle-warning').hidden) idle.last = Date.now();
+}
+function showIdleWarning(on, left) {
+  const box = document.getElementById('idle-warning');
+  if (on) {
+    document.getElementById('idle-left').textContent = `${Math.max(0, Math.ceil(left))} s`;
+    if (box.hidden) { box.hidden = false; document.getElementById('stay-signed-in').focus(); }
+  } else {
+    box.hidden = true;
+  }
+}
+async function idleTick() {
+  const limit = app.user?.idle_logout_s || 0;
+  if (!limit) { showIdleWarning(false); return; }
+  if (idle.checking) return;
+  if (app.device?.session_id) idle.last = Date.now();
+  const left = limit - (Date.now() - idle.last) / 1000;
+  if (left > Math.min(60, limit / 2)) { showIdleWarning(false); return; }
+  if (left > 0) { showIdleWarning(true, left); return; }
+  idle.checking = true;
+  try {
+    await refreshDevice();
+    if (app.device?.session_id) { idle.last = Date.now(); showIdleWarning(false); return; }
+    const m = limit % 60 ? `${limit} s` : `${limit / 60} minute${limit === 60 ? '' : 's'}`;
+    await logout(`Signed out after ${m} without input.`);
+  } finally { idle.checking = false; }
 }
 
 function onKey(ev) {
@@ -260,6 +301,9 @@ async function boot() {
   // Narrow screens (app.css): the menu button shows and hides the nav, the user and Log out.
   const menu = document.getElementById('menu-button');
   menu.addEventListener('click', () => menu.setAttribute('aria-expanded', String(menu.getAttribute('aria-expanded') !== 'true')));
+  for (const ev of ['pointerdown', 'pointermove', 'keydown', 'wheel', 'touchstart']) window.addEventListener(ev, onInput, { capture: true, passive: true });
+  document.getElementById('stay-signed-in').addEventListener('click', () => { idle.last = Date.now(); showIdleWarning(false); });
+  setInterval(idleTick, 1000);
   // The hash is the router's: the skip link moves the focus without following its href.
   document.getElementById('skip').addEventListener('click', (e) => { e.preventDefault(); document.getElementById('view').focus(); });
   // Capture phase: Space/Escape reach the E-STOP before any focused control.

@@ -2,8 +2,11 @@ import { post } from '../api.js';
 import { h, problemBox } from '../util.js';
 import { signedIn, navigate } from '../app.js';
 
-export async function render(main) {
+export async function render(main, { app }) {
   const problem = problemBox();
+  // Why the last session ended, once (an idle logout).
+  const note = app.loginNote ? h('p.note#login-note', { role: 'status' }, app.loginNote) : null;
+  app.loginNote = null;
   const user = h('input#username', { name: 'username', autocomplete: 'username', required: true, autofocus: true });
   const pass = h('input#password', { name: 'password', type: 'password', autocomplete: 'current-password', required: true });
   const form = h('form.card.login', {
@@ -23,6 +26,7 @@ export async function render(main) {
   },
   h('h1', 'Carpal'),
   h('p.muted', 'Wrist rehabilitation sessions'),
+  note,
   h('label', { for: 'username' }, 'User name'), user,
   h('label', { for: 'password' }, 'Password'), pass,
   problem,
