@@ -692,7 +692,15 @@ test('the dashboard', { timeout: 300000 }, async (t0) => {
     await page.waitForSelector('form.login');
     assert.equal(await page.isVisible('#estop'), false);
     assert.equal(await page.isVisible('#whoami'), false, 'no name shown once signed out');
+    // Views load as they are opened: signing in to Today loads no plotting code.
+    const loaded = [];
+    const onRequest = (r) => loaded.push(new URL(r.url()).pathname);
+    page.on('request', onRequest);
     await login('sam', 'scheduler-pw-1');
+    await page.waitForSelector(`tr[data-session="${next.id}"]`);
+    page.off('request', onRequest);
+    assert.ok(loaded.includes('/js/views/today.js'), loaded.join(' '));
+    assert.deepEqual(loaded.filter((u) => /uPlot|plot\.js|views\/(setup|live|report|lab|history)\.js/.test(u)), [], 'no uPlot for a scheduler\'s Today');
     assert.equal(await page.textContent('#whoami .role'), 'scheduler');
     await page.waitForSelector(`tr[data-session="${next.id}"]`);
     assert.equal(await page.locator('button.start').count(), 0, 'no start button on Today');

@@ -4,16 +4,6 @@
 import { api, get, post, setUnauthenticatedHandler } from './api.js';
 import { h, parseHash, toast, hideToast } from './util.js';
 import { can } from './roles.js';
-import * as login from './views/login.js';
-import * as today from './views/today.js';
-import * as patients from './views/patients.js';
-import * as history from './views/history.js';
-import * as setup from './views/setup.js';
-import * as live from './views/live.js';
-import * as report from './views/report.js';
-import * as lab from './views/lab.js';
-import * as users from './views/users.js';
-import * as assessment from './views/assessment.js';
 
 export const app = {
   user: null,
@@ -24,8 +14,19 @@ export const app = {
   cleanup: null, // the current view's teardown
 };
 
+// Each view is loaded when it is first opened: a role loads only the views it opens, and uPlot
+// (with plot.js) comes only with the views that plot.
 const ROUTES = {
-  login, today, patients, history, setup, live, report, lab, users, assessment,
+  login: () => import('./views/login.js'),
+  today: () => import('./views/today.js'),
+  patients: () => import('./views/patients.js'),
+  history: () => import('./views/history.js'),
+  setup: () => import('./views/setup.js'),
+  live: () => import('./views/live.js'),
+  report: () => import('./views/report.js'),
+  lab: () => import('./views/lab.js'),
+  users: () => import('./views/users.js'),
+  assessment: () => import('./views/assessment.js'),
 };
 
 const NAV = [
@@ -186,7 +187,7 @@ async function route() {
     return;
   }
   if (app.user && name === 'login') name = 'today';
-  const view = ROUTES[name];
+  const load = ROUTES[name];
   if (app.cleanup) { try { app.cleanup(); } catch { /* ignore */ } app.cleanup = null; }
   renderChrome();
   // A page opened from the menu closes it.
@@ -196,10 +197,11 @@ async function route() {
   const main = document.getElementById('view');
   main.replaceChildren();
   document.body.dataset.view = name;
-  if (!view) {
+  if (!load) {
     main.append(h('h1', 'Not found'), h('p', 'No such page. '), h('a', { href: '#/today' }, 'Back to today'));
   } else {
     try {
+      const view = await load();
       app.cleanup = (await view.render(main, { parts: parts.slice(1), query, app })) || null;
     } catch (e) {
       main.append(h('div.problem', { role: 'alert' }, e.message));

@@ -1,11 +1,23 @@
 // uPlot helpers: one look for every plot, sized to its container.
 import uPlot from '../vendor/uPlot.esm.js';
 
+// uPlot's style sheet comes with it, before app.css (whose rules refine it): the views without
+// plots load neither.
+await new Promise((resolve) => {
+  const link = document.createElement('link');
+  link.rel = 'stylesheet';
+  link.href = '/vendor/uPlot.min.css';
+  link.onload = resolve;
+  link.onerror = resolve;
+  document.head.insertBefore(link, document.querySelector('link[href="/css/app.css"]'));
+});
+
 export const COLORS = { FE: '#0b61d8', AA: '#c2410c', PS: '#15803d', ref: '#111827', band: 'rgba(220,38,38,0.10)', bound: '#dc2626' };
 
 // A plot in `el`. series: [{label, stroke, dash, width, fill}], first is x.
 // minSpan: the y range is at least this wide (a flat joint is not drawn as noise filling the plot).
-export function plot(el, { title, xLabel = 's', yLabel = '', series, bands, height = 220, time = false, points = false, data, minSpan = 0 }) {
+// compact: no legend and no x-axis label (the view gives the key once), for small plots.
+export function plot(el, { title, xLabel = 's', yLabel = '', series, bands, height = 220, time = false, points = false, data, minSpan = 0, compact = false }) {
   const width = Math.max(240, el.clientWidth || 400);
   const opts = {
     title,
