@@ -794,7 +794,9 @@ test('the dashboard', { timeout: 300000 }, async (t0) => {
 // The idle logout on its own server (a 6 s setting: the warning at 3 s, the logout at 6 s) and
 // its own browser, so the suite above is never signed out.
 test('idle logout: a warning with Stay signed in, then sign-out; never while a session runs', { timeout: 120000 }, async () => {
-  const srv = await startServer({ clock: 'virtual', extra: ['--idle-logout-s', '6'] });
+  // The wall clock: on the virtual one a 30-minute session can end within the test's seconds on
+  // a fast machine. A loaded test machine may wake late: the supervisor is lenient here.
+  const srv = await startServer({ clock: 'wall', extra: ['--idle-logout-s', '6', '--late-periods-max', '500'] });
   const browser = await chromium.launch({ executablePath: process.env.CHROMIUM || '/usr/bin/chromium', headless: true, args: CHROMIUM_ARGS });
   try {
     const boss = await apiClient(srv.base, 'admin', ADMIN_PASSWORD);

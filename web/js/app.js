@@ -179,6 +179,7 @@ export function navigate(hash) {
   else location.hash = hash;
 }
 
+let routeSeq = 0;
 async function route() {
   const { parts, query } = parseHash();
   let name = parts[0] || 'today';
@@ -197,11 +198,13 @@ async function route() {
   const main = document.getElementById('view');
   main.replaceChildren();
   document.body.dataset.view = name;
+  const seq = ++routeSeq;
   if (!load) {
     main.append(h('h1', 'Not found'), h('p', 'No such page. '), h('a', { href: '#/today' }, 'Back to today'));
   } else {
     try {
       const view = await load();
+      if (seq !== routeSeq) return; // another page was opened meanwhile: it renders
       app.cleanup = (await view.render(main, { parts: parts.slice(1), query, app })) || null;
     } catch (e) {
       main.append(h('div.problem', { role: 'alert' }, e.message));

@@ -101,6 +101,7 @@ export async function render(main, { parts, app }) {
   // The chosen plots, as tall as the screen lets every row of them be seen at once (within
   // 110-200 px); in one column (a narrow screen) at their full height.
   function layout() {
+    if (!grid.isConnected) return; // the view was left
     for (const u of plots) u.root.parentElement.hidden = !show[u.group];
     const shown = plots.filter((u) => show[u.group]);
     if (!shown.length) return;
