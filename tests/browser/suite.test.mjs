@@ -2,7 +2,7 @@
 // robot, temporary database). Screenshots of each page go to artifacts/.
 import { test, before, after } from 'node:test';
 import assert from 'node:assert/strict';
-import { mkdirSync, mkdtempSync, rmSync, writeFileSync } from 'node:fs';
+import { mkdirSync, mkdtempSync, readFileSync, rmSync, writeFileSync } from 'node:fs';
 import { tmpdir } from 'node:os';
 import { join } from 'node:path';
 import { chromium } from 'playwright-core';
@@ -16,6 +16,15 @@ const apiRequests = []; // every request the page (and its workers) made to the 
 // A full page load of a route (a hash-only change to the current URL would not re-render).
 const open = async (hash) => { await page.goto(`${server.base}/?load=${Date.now()}#${hash}`); };
 const shot = (name) => page.screenshot({ path: join(ART, `${name}.png`), fullPage: true });
+// axe-core, evaluated in the page through DevTools (the page's CSP, script-src 'self', refuses
+// an inline script tag, and a page needs no file of the tests' own).
+const AXE = readFileSync(join(ROOT, 'tests', 'browser', 'node_modules', 'axe-core', 'axe.min.js'), 'utf8');
+// axe's violations on the page now, as "impact id: target, target" lines.
+async function axeRun() {
+  if (!await page.evaluate(() => typeof window.axe === 'object')) await page.evaluate(AXE);
+  const r = await page.evaluate(() => window.axe.run(document, { resultTypes: ['violations'] }));
+  return r.violations.map((v) => ({ id: v.id, impact: v.impact, targets: v.nodes.map((n) => n.target.join(' ')) }));
+}
 
 before(async () => {
   server = await startServer({ clock: 'virtual' });
@@ -41,6 +50,28 @@ after(async () => {
   if (server) writeFileSync(join(ART, 'server.log'), server.log());
   if (profile) rmSync(profile, { recursive: true, force: true });
 });
+
+// The report as printed: the content, none of the page's controls; and as a PDF.
+async function printReport() {
+  await page.emulateMedia({ media: 'print' });
+  try {
+    const shown = await page.evaluate(() => {
+      const sel = ['#top', '#nav', '#estop', '#device-banner', '#storage-banner', '#toast', '#idle-warning', '#csv-download', '#save-notes', '#engineering'];
+      const displayed = (el) => el && getComputedStyle(el).display !== 'none' && el.checkVisibility();
+      return { chrome: sel.filter((s) => displayed(document.querySelector(s))),
+        buttons: [...document.querySelectorAll('#view button, #view .button')].filter(displayed).map((b) => b.outerHTML.slice(0, 60)),
+        content: ['#view h1', 'dl.summary', '#outcomes', '.plot-grid.report'].filter((s) => !displayed(document.querySelector(s))) };
+    });
+    assert.deepEqual(shown, { chrome: [], buttons: [], content: [] }, 'printed: the report, no controls');
+    await shot('08b-report-print');
+    const pdf = await page.pdf({ path: join(ART, 'report.pdf'), preferCSSPageSize: true, printBackground: true });
+    assert.equal(pdf.subarray(0, 5).toString(), '%PDF-');
+    const pages = (pdf.toString('latin1').match(/\/Type\s*\/Page[^s]/g) || []).length;
+    assert.ok(pages >= 1 && pages <= 6, `${pages} pages`);
+  } finally {
+    await page.emulateMedia({ media: null });
+  }
+}
 
 async function login(username, password) {
   await open(`/login`);
@@ -212,7 +243,7 @@ test('the dashboard', { timeout: 300000 }, async (t0) => {
 
   await t.test('the report shows the metrics the API reports, the plots and the CSV', async () => {
     await page.click('#open-report');
-    await page.waitForSelector('#metrics');
+    await page.waitForSelector('#metrics', { state: 'attached' });
     const s = (await admin.call('GET', `/sessions/${sessionId}`)).json;
     assert.ok(s.metrics, 'the stopped session has metrics');
     for (const key of ['rmse_deg', 'e_m_deg', 't_s_s', 'max_abs_u_bar']) {
@@ -248,6 +279,13 @@ test('the dashboard', { timeout: 300000 }, async (t0) => {
     await shot('08-report');
     // The "Notes saved" toast stays on this page: the next page opens without it.
     assert.ok(await page.isVisible('#toast'));
+    // The engineer's figures are folded away; the plots say in words what they show.
+    assert.equal(await page.getAttribute('#engineering', 'open'), null, 'engineering detail closed by default');
+    assert.equal(await page.textContent('#engineering summary'), 'Engineering detail (timing, tracking)');
+    assert.equal(await page.isVisible('#timing'), false);
+    assert.match(await page.textContent('[data-plot="report-track-FE"] .plot-summary'), /^FE: θ and θd over [\d.]+ s: θ from −?[\d.]+ to −?[\d.]+ deg; θd from /);
+    assert.equal(await page.getAttribute('[data-plot="report-track-FE"]', 'role'), 'figure');
+    await printReport();
     await open('/today');
     assert.ok(await page.isHidden('#toast'));
   });
@@ -255,30 +293,58 @@ test('the dashboard', { timeout: 300000 }, async (t0) => {
   await t.test('E-STOP stays in view and covers no control at every width from 360 to 1920 px', async () => {
     // A hit-test: E-STOP lies inside the viewport, nothing covers it, and no control of the
     // header lies under it; scrolled to the end, no control of the page either.
-    for (const width of [360, 390, 768, 930, 1024, 1160, 1279, 1280, 1366, 1600, 1920]) {
+    const hitTest = () => page.evaluate(() => {
+      const e = document.getElementById('estop').getBoundingClientRect();
+      const out = [];
+      if (e.left < 0 || e.top < 0 || e.right > innerWidth || e.bottom > innerHeight) out.push(`outside the viewport: ${JSON.stringify(e)}`);
+      for (const [x, y] of [[e.left + 6, e.top + 6], [e.right - 6, e.top + 6], [e.left + 6, e.bottom - 6], [e.right - 6, e.bottom - 6], [(e.left + e.right) / 2, (e.top + e.bottom) / 2]]) {
+        if (!document.getElementById('estop').contains(document.elementFromPoint(x, y))) out.push(`covered at ${x},${y} by ${document.elementFromPoint(x, y)?.outerHTML.slice(0, 80)}`);
+      }
+      const under = (sel) => [...document.querySelectorAll(sel)].filter((c) => {
+        if (c.closest('#estop') || !c.checkVisibility()) return false;
+        const r = c.getBoundingClientRect();
+        return r.width > 0 && r.left < e.right && r.right > e.left && r.top < e.bottom && r.bottom > e.top;
+      }).map((c) => c.outerHTML.slice(0, 80));
+      out.push(...under('header a, header button'));
+      // Nothing runs wider than the screen: the header, its controls, the page.
+      const top = document.getElementById('top');
+      if (top.scrollWidth > top.clientWidth) out.push(`the header overflows: ${top.scrollWidth} > ${top.clientWidth}`);
+      for (const c of top.querySelectorAll('a, button, #whoami')) {
+        const r = c.getBoundingClientRect();
+        if (c.checkVisibility() && (r.left < 0 || r.right > innerWidth)) out.push(`off the screen: ${c.outerHTML.slice(0, 80)}`);
+      }
+      if (document.documentElement.scrollWidth > innerWidth) out.push(`the page scrolls sideways: ${document.documentElement.scrollWidth} > ${innerWidth}`);
+      scrollTo(0, document.documentElement.scrollHeight);
+      out.push(...under('main a, main button, main input, main select, main textarea'));
+      scrollTo(0, 0);
+      return out;
+    });
+    for (const width of [360, 390, 699, 700, 768, 930, 1024, 1160, 1279, 1280, 1366, 1600, 1920]) {
       await page.setViewportSize({ width, height: 800 });
       for (const route of ['/today', `/history/${patientId}`]) {
         await open(route);
         await page.waitForSelector('#view h1');
-        const found = await page.evaluate(() => {
-          const e = document.getElementById('estop').getBoundingClientRect();
-          const out = [];
-          if (e.left < 0 || e.top < 0 || e.right > innerWidth || e.bottom > innerHeight) out.push(`outside the viewport: ${JSON.stringify(e)}`);
-          for (const [x, y] of [[e.left + 6, e.top + 6], [e.right - 6, e.top + 6], [e.left + 6, e.bottom - 6], [e.right - 6, e.bottom - 6], [(e.left + e.right) / 2, (e.top + e.bottom) / 2]]) {
-            if (!document.getElementById('estop').contains(document.elementFromPoint(x, y))) out.push(`covered at ${x},${y} by ${document.elementFromPoint(x, y)?.outerHTML.slice(0, 80)}`);
-          }
-          const under = (sel) => [...document.querySelectorAll(sel)].filter((c) => {
-            if (c.closest('#estop') || !c.checkVisibility()) return false;
-            const r = c.getBoundingClientRect();
-            return r.width > 0 && r.left < e.right && r.right > e.left && r.top < e.bottom && r.bottom > e.top;
-          }).map((c) => c.outerHTML.slice(0, 80));
-          out.push(...under('header a, header button'));
-          scrollTo(0, document.documentElement.scrollHeight);
-          out.push(...under('main a, main button, main input, main select, main textarea'));
-          scrollTo(0, 0);
-          return out;
-        });
-        assert.deepEqual(found, [], `${width} px, ${route}`);
+        const narrow = width < 700;
+        // Below 700 px a menu button holds the nav, the user and Log out; above, they show.
+        assert.equal(await page.isVisible('#menu-button'), narrow, `${width} px: the menu button`);
+        assert.equal(await page.isVisible('#nav a[href="#/patients"]'), !narrow, `${width} px: the nav`);
+        assert.deepEqual(await hitTest(), [], `${width} px, ${route}`);
+        if (narrow) {
+          await page.click('#menu-button');
+          assert.equal(await page.getAttribute('#menu-button', 'aria-expanded'), 'true');
+          assert.equal(await page.getAttribute('#menu-button', 'aria-controls'), 'menu');
+          assert.ok(await page.isVisible('#nav a[href="#/patients"]') && await page.isVisible('#logout'), 'the open menu shows the nav and Log out');
+          // Its links are light on the header's dark background.
+          const { fg, bg } = await page.$eval('#nav a[href="#/patients"]', (a) => ({ fg: getComputedStyle(a).color, bg: getComputedStyle(a).backgroundColor }));
+          assert.notEqual(bg, 'rgba(0, 0, 0, 0)', `the link has its own background (${fg} on ${bg})`);
+          assert.deepEqual(await hitTest(), [], `${width} px, ${route}, the menu open`);
+          if (route === '/today') await shot(`07c-menu-${width}`);
+          // A page opened from the menu closes it.
+          await page.click('#nav a[href="#/patients"]');
+          await page.waitForSelector('#patient-search');
+          assert.equal(await page.getAttribute('#menu-button', 'aria-expanded'), 'false');
+          assert.equal(await page.isVisible('#nav a[href="#/patients"]'), false);
+        }
       }
       if (width === 1024 || width === 390) await shot(`07b-estop-${width}`);
     }
@@ -407,6 +473,89 @@ test('the dashboard', { timeout: 300000 }, async (t0) => {
     assert.match(await page.textContent('h2:has(+ .outcome-trends)'), /Outcomes over 1 completed session/);
     await shot('11-history-with-assessment');
     await admin.call('POST', '/estop');
+  });
+
+  await t.test('axe-core finds no critical or serious violation on any view at 1366x768', async () => {
+    await page.setViewportSize({ width: 1366, height: 768 });
+    const pid = (code) => admin.call('GET', `/patients?q=${code}`).then((r) => r.json.items.find((p) => p.code === code).id);
+    const assessPid = await pid('P-ASSESS');
+    const aid = (await admin.call('GET', `/patients/${assessPid}/sessions?limit=500`)).json.items
+      .find((x) => x.kind !== 'exercise' && x.status === 'completed').id;
+    const found = [];
+    // Known, and not this branch's to fix: web/js/views/setup.js is another engineer's file
+    // while it changes on main. Its bound fields need a label each (`aria-label`, e.g.
+    // "FE error bound θ̄ (deg)"). Listed here exactly, so that anything else still fails.
+    const KNOWN = { setup: { label: ['#bound-theta-FE', '#bound-omega-FE', '#bound-theta-AA', '#bound-omega-AA', '#bound-theta-PS', '#bound-omega-PS'] } };
+    const check = async (name) => {
+      for (const v of await axeRun()) {
+        const known = KNOWN[name]?.[v.id];
+        const rest = known ? v.targets.filter((x) => !known.includes(x)) : v.targets;
+        if (known) console.log(`axe ${name}: known ${v.impact} ${v.id}, to fix in setup.js: ${v.targets.filter((x) => known.includes(x)).join(', ')}`);
+        if (!rest.length) continue;
+        if (['critical', 'serious'].includes(v.impact)) found.push(`${name}: ${v.impact} ${v.id}: ${rest.join(', ')}`);
+        else console.log(`axe ${name}: ${v.impact} ${v.id} (${v.targets.length}): ${v.targets.slice(0, 4).join(', ')}`);
+      }
+    };
+    await page.click('#logout');
+    await page.waitForSelector('form.login');
+    await check('login');
+    await login('admin', ADMIN_PASSWORD);
+    await admin.call('POST', '/device/reset');
+    const views = [
+      ['today', '/today', '#view h1'],
+      ['patients', '/patients', 'tr[data-patient]'],
+      ['patient form', `/patients/${patientId}/edit`, '#save-patient'],
+      ['history', `/history/${patientId}`, `tr[data-session="${sessionId}"]`],
+      ['history with trends', `/history/${assessPid}`, '.outcome-trends canvas'],
+      ['setup', `/setup?patient=${patientId}`, '.preview canvas'],
+      ['report', `/report/${sessionId}`, '.plot-grid.report canvas'],
+      ['assessment start', `/assessment/new?patient=${assessPid}`, '#assess-passive-rom'],
+      ['assessment result', `/assessment/${aid}`, 'tr[data-joint="FE"]'],
+      ['users', '/users', '#users tr[data-user="admin"]'],
+      ['lab', '/lab', '#lab-form'],
+    ];
+    for (const [name, route, ready] of views) {
+      await open(route);
+      await page.waitForSelector(ready);
+      await check(name);
+    }
+    await page.fill('#lab-duration', '2');
+    await page.click('#run-compare');
+    await page.waitForSelector('#lab-table thead th:nth-child(3)');
+    await check('lab result');
+    // The live view of a running session, then the same page after its E-STOP.
+    const run = (await admin.call('POST', '/sessions', { patient_id: patientId, trajectory: 'group1', controller: 'dlfnn-ntsmc',
+      duration_s: 1800, bounds: { target: 'error', theta_max_deg: { FE: 5, AA: 5, PS: 5 }, theta_v_max_deg_s: { FE: 10, AA: 10, PS: 10 } } })).json;
+    assert.equal((await admin.call('POST', `/sessions/${run.id}/start`)).status, 200);
+    // The next steps expect a latched E-STOP: sent whatever happens here.
+    try {
+      await open(`/live/${run.id}`);
+      await page.waitForFunction(() => Number(document.querySelector('#counters')?.dataset.received) > 0);
+      await page.waitForSelector('#running:not([hidden])');
+      await check('live');
+      // Every plot of the live view is above the fold at 1366x768; the therapist may hide some.
+      const below = () => page.$$eval('.plot-grid.live .plot', (els) => els.filter((e) => e.checkVisibility())
+        .filter((e) => e.getBoundingClientRect().bottom > innerHeight).map((e) => `${e.dataset.plot} ${Math.round(e.getBoundingClientRect().bottom)}`));
+      assert.deepEqual(await below(), [], 'live plots below the fold at 1366x768');
+      assert.equal(await page.locator('.plot-grid.live .plot').count(), 7);
+      await page.screenshot({ path: join(ART, '12-live-1366.png') });
+      await page.click('#show-error');
+      assert.equal(await page.getAttribute('#show-error', 'aria-pressed'), 'false');
+      assert.equal(await page.isVisible('[data-plot="error-FE"]'), false);
+      assert.ok(await page.isVisible('[data-plot="track-FE"]') && await page.isVisible('[data-plot="dp"]'));
+      assert.deepEqual(await below(), []);
+      await page.screenshot({ path: join(ART, '12b-live-1366-no-error.png') });
+      await page.click('#show-error');
+      assert.equal(await page.isVisible('[data-plot="error-FE"]'), true);
+      assert.match(await page.textContent('[data-plot="track-FE"] .plot-summary'), /^FE: θ and θd over [\d.]+ s: θ FE from /);
+    } finally {
+      await admin.call('POST', '/estop');
+    }
+    await page.waitForSelector('#live-ended:not([hidden])');
+    await page.waitForSelector('#device-banner:not([hidden])');
+    await check('live, e-stopped');
+    await page.setViewportSize({ width: 1600, height: 1000 });
+    assert.deepEqual(found, [], `axe violations:\n${found.join('\n')}`);
   });
 
   await t.test('a database that refuses writes shows STORAGE FAULT and the session faulted; the banner goes once it recovers', async () => {
@@ -543,7 +692,15 @@ test('the dashboard', { timeout: 300000 }, async (t0) => {
     await page.waitForSelector('form.login');
     assert.equal(await page.isVisible('#estop'), false);
     assert.equal(await page.isVisible('#whoami'), false, 'no name shown once signed out');
+    // Views load as they are opened: signing in to Today loads no plotting code.
+    const loaded = [];
+    const onRequest = (r) => loaded.push(new URL(r.url()).pathname);
+    page.on('request', onRequest);
     await login('sam', 'scheduler-pw-1');
+    await page.waitForSelector(`tr[data-session="${next.id}"]`);
+    page.off('request', onRequest);
+    assert.ok(loaded.includes('/js/views/today.js'), loaded.join(' '));
+    assert.deepEqual(loaded.filter((u) => /uPlot|plot\.js|views\/(setup|live|report|lab|history)\.js/.test(u)), [], 'no uPlot for a scheduler\'s Today');
     assert.equal(await page.textContent('#whoami .role'), 'scheduler');
     await page.waitForSelector(`tr[data-session="${next.id}"]`);
     assert.equal(await page.locator('button.start').count(), 0, 'no start button on Today');
@@ -632,4 +789,62 @@ test('the dashboard', { timeout: 300000 }, async (t0) => {
     assert.ok(checked > 50, `${checked} requests checked`);
     assert.ok(unanswered.length <= 3, `requests that never settled: ${unanswered.join(', ')}`);
   });
+});
+
+// The idle logout on its own server (a 6 s setting: the warning at 3 s, the logout at 6 s) and
+// its own browser, so the suite above is never signed out.
+test('idle logout: a warning with Stay signed in, then sign-out; never while a session runs', { timeout: 120000 }, async () => {
+  // The wall clock: on the virtual one a 30-minute session can end within the test's seconds on
+  // a fast machine. A loaded test machine may wake late: the supervisor is lenient here.
+  const srv = await startServer({ clock: 'wall', extra: ['--idle-logout-s', '6', '--late-periods-max', '500'] });
+  const browser = await chromium.launch({ executablePath: process.env.CHROMIUM || '/usr/bin/chromium', headless: true, args: CHROMIUM_ARGS });
+  try {
+    const boss = await apiClient(srv.base, 'admin', ADMIN_PASSWORD);
+    assert.equal((await boss.call('GET', '/me')).json.idle_logout_s, 6);
+    const p = await (await browser.newContext({ viewport: { width: 1366, height: 768 } })).newPage();
+    p.setDefaultTimeout(15000);
+    const signIn = async () => {
+      await p.goto(`${srv.base}/?load=${Date.now()}#/login`);
+      await p.fill('#username', 'admin');
+      await p.fill('#password', ADMIN_PASSWORD);
+      await p.click('form.login button[type=submit]');
+      await p.waitForSelector('#whoami .user-name');
+    };
+    await signIn();
+    // No input: the warning comes, with the time left; Stay signed in keeps the session.
+    await p.waitForSelector('#idle-warning:not([hidden])', { timeout: 8000 });
+    assert.match(await p.textContent('#idle-warning'), /signed out in \d+ s/);
+    assert.equal(await p.evaluate(() => document.activeElement?.id), 'stay-signed-in');
+    assert.ok(await p.isVisible('#estop'), 'E-STOP stays in reach');
+    await p.screenshot({ path: join(ART, '13-idle-warning.png') });
+    await p.click('#stay-signed-in');
+    assert.ok(await p.isHidden('#idle-warning'));
+    assert.ok(await p.isVisible('#whoami .user-name'), 'still signed in');
+    // Then nothing: signed out, and the sign-in page says why; the token is revoked.
+    await p.waitForSelector('form.login', { timeout: 10000 });
+    assert.match(await p.textContent('#login-note'), /Signed out after 6 s without input/);
+    assert.equal(await p.evaluate(async () => (await fetch('/api/v1/me', { credentials: 'same-origin' })).status), 401);
+    assert.ok(await p.isHidden('#estop'));
+
+    // A session on the robot: no warning and no logout, however long; after its end, the idle
+    // time counts again.
+    const pat = (await boss.call('POST', '/patients', { code: 'P-IDLE', notes: '',
+      limits: { theta_max_deg: { FE: 40, AA: 30, PS: 40 }, theta_v_max_deg_s: { FE: 100, AA: 100, PS: 100 } } })).json;
+    const s = (await boss.call('POST', '/sessions', { patient_id: pat.id, trajectory: 'group1', controller: 'dlfnn-ntsmc',
+      duration_s: 1800, bounds: { target: 'error', theta_max_deg: { FE: 5, AA: 5, PS: 5 }, theta_v_max_deg_s: { FE: 10, AA: 10, PS: 10 } } })).json;
+    await signIn();
+    assert.equal((await boss.call('POST', `/sessions/${s.id}/start`)).status, 200);
+    await p.waitForSelector('#running:not([hidden])');
+    for (let i = 0; i < 10; i++) {
+      await p.waitForTimeout(1000);
+      assert.ok(await p.isHidden('#idle-warning'), `no warning while the session runs (${i + 1} s)`);
+    }
+    assert.equal((await boss.call('GET', `/sessions/${s.id}`)).json.status, 'running', 'the session ran all along');
+    assert.ok(await p.isVisible('#whoami .user-name'), 'still signed in after 10 s without input');
+    await boss.call('POST', '/estop');
+    await p.waitForSelector('form.login', { timeout: 15000 });
+  } finally {
+    await browser.close();
+    await srv.stop();
+  }
 });
