@@ -102,7 +102,11 @@ fn assert_faulted(app: &App, t: &str, id: i64, reason: &str) -> Value {
     let n = s["samples"].as_i64().unwrap();
     assert!(n >= 1000, "{s}");
     let csv = app.get(&format!("/sessions/{id}/samples.csv"), Some(t));
-    assert_eq!(csv.text.lines().count() as i64 - 1, n, "every sample kept");
+    assert_eq!(
+        crate::app::csv_table(&csv.text).lines().count() as i64 - 1,
+        n,
+        "every sample kept"
+    );
     let d = app.get("/device", Some(t)).expect(200);
     assert_eq!(d["state"], "faulted", "{d}");
     assert!(d["fault"].as_str().unwrap().contains(reason), "{d}");
