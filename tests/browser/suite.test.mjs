@@ -13,8 +13,14 @@ mkdirSync(ART, { recursive: true });
 let server; let admin; let ctx; let page; let profile;
 const foreign = []; // requests to anywhere but the server
 const apiRequests = []; // every request the page (and its workers) made to the API
-// A full page load of a route (a hash-only change to the current URL would not re-render).
-const open = async (hash) => { await page.goto(`${server.base}/?load=${Date.now()}#${hash}`); };
+const inFlight = new Set(); // the page's API requests not answered yet
+// A full page load of a route (a hash-only change to the current URL would not re-render),
+// once the requests in flight are answered (up to 3 s): a load cuts them off, and the last
+// step counts requests that never settle.
+const open = async (hash) => {
+  for (let i = 0; i < 60 && inFlight.size; i++) await new Promise((r) => setTimeout(r, 50));
+  await page.goto(`${server.base}/?load=${Date.now()}#${hash}`);
+};
 const shot = (name) => page.screenshot({ path: join(ART, `${name}.png`), fullPage: true });
 // axe-core, evaluated in the page through DevTools (the page's CSP, script-src 'self', refuses
 // an inline script tag, and a page needs no file of the tests' own).
@@ -39,7 +45,14 @@ before(async () => {
   page = ctx.pages()[0] || await ctx.newPage();
   page.setDefaultTimeout(15000);
   page.on('request', (r) => { if (!r.url().startsWith(server.base) && !r.url().startsWith('data:')) foreign.push(r.url()); });
-  page.on('request', (r) => { if (r.url().startsWith(`${server.base}/api/v1/`)) apiRequests.push(r); });
+  page.on('request', (r) => {
+    if (!r.url().startsWith(`${server.base}/api/v1/`)) return;
+    r.openedOn = new URL(page.url()).hash; // the page it was asked from, for a message
+    apiRequests.push(r);
+    inFlight.add(r);
+  });
+  page.on('requestfinished', (r) => inFlight.delete(r));
+  page.on('requestfailed', (r) => inFlight.delete(r));
   page.on('pageerror', (e) => { console.error('page error:', e.message); });
   page.on('dialog', (d) => d.accept()); // every confirm() is answered yes
 });
@@ -341,7 +354,8 @@ test('the dashboard', { timeout: 300000 }, async (t0) => {
           if (route === '/today') await shot(`07c-menu-${width}`);
           // A page opened from the menu closes it.
           await page.click('#nav a[href="#/patients"]');
-          await page.waitForSelector('#patient-search');
+          // The list loaded (a next page opened before would cut its request off).
+          await page.waitForSelector('tr[data-patient]');
           assert.equal(await page.getAttribute('#menu-button', 'aria-expanded'), 'false');
           assert.equal(await page.isVisible('#nav a[href="#/patients"]'), false);
         }
@@ -500,6 +514,8 @@ test('the dashboard', { timeout: 300000 }, async (t0) => {
     await page.waitForSelector('form.login');
     await check('login');
     await login('admin', ADMIN_PASSWORD);
+    // Today, where signing in leads, has its answers before the next page is opened.
+    await page.waitForSelector('body[data-view="today"] #view .view-head h1');
     await admin.call('POST', '/device/reset');
     const views = [
       ['today', '/today', '#view h1'],
@@ -778,7 +794,7 @@ test('the dashboard', { timeout: 300000 }, async (t0) => {
       // A request a navigation cut off may never settle: response() would wait for ever (it
       // once held this step until the suite's 300 s timeout). Such a one is listed, not waited on.
       const res = await Promise.race([r.response(), new Promise((ok) => setTimeout(() => ok(undefined), 3000))]);
-      if (res === undefined) { unanswered.push(`${r.method()} ${path}`); continue; }
+      if (res === undefined) { unanswered.push(`${r.method()} ${path} (on ${r.openedOn})`); continue; }
       // Signing in, and the sign-in checks before it or after a logout, carry no session.
       if (path === '/api/v1/auth/login' || res?.status() === 401) continue;
       const headers = await r.allHeaders();
@@ -787,6 +803,7 @@ test('the dashboard', { timeout: 300000 }, async (t0) => {
       checked++;
     }
     assert.ok(checked > 50, `${checked} requests checked`);
+    if (unanswered.length) console.log(`requests a navigation cut off: ${unanswered.join(', ')}`);
     assert.ok(unanswered.length <= 3, `requests that never settled: ${unanswered.join(', ')}`);
   });
 });
