@@ -91,6 +91,26 @@ fn the_csv_is_named_for_its_patient_and_date_and_the_decimated_series_keeps_ever
     let t = d["t_s"].as_array().unwrap();
     assert_eq!(t[0].as_f64().unwrap(), rows[0][1]);
     assert_eq!(t[t.len() - 1].as_f64().unwrap(), rows[n - 1][1]);
+    // Who started it and who signed its notes, for the report.
+    let t = app.user("thera", "therapist");
+    assert_eq!(done["signed"]["started_by"], "admin");
+    assert!(done["signed"]["notes_by"].is_null());
+    app.send(
+        "PUT",
+        &format!("/sessions/{id}/notes"),
+        Some(&t),
+        &json!({"pain_before": 1, "text": "went well"}),
+    )
+    .expect(200);
+    let signed = app
+        .get(&format!("/sessions/{id}"), Some(&admin))
+        .expect(200)["signed"]
+        .clone();
+    assert_eq!(signed["notes_by"], "thera", "{signed}");
+    assert!(
+        signed["notes_at"].as_str().unwrap().starts_with(date),
+        "{signed}"
+    );
     // Bad settings, an unknown session, a role that may not export.
     app.get(
         &format!("/sessions/{id}/samples/decimated?columns=1"),

@@ -411,6 +411,14 @@ pub async fn get(
     Id(id): Id,
 ) -> ApiResult<Json<Session>> {
     let mut s = find(&state, id).await?;
+    let target = format!("session:{id}");
+    let started = state.store.last_audit(&target, "start").await?;
+    let notes = state.store.last_audit(&target, "notes").await?;
+    s.signed = Some(crate::store::sessions::Signed {
+        started_by: started.and_then(|(_, by)| by),
+        notes_by: notes.as_ref().and_then(|(_, by)| by.clone()),
+        notes_at: notes.map(|(at, _)| at),
+    });
     if s.status == Status::Running {
         // While it runs: the samples stored so far.
         s.samples = state.store.sample_count(id).await?;

@@ -33,6 +33,23 @@ impl Store {
         self.audit_at(&now(), user_id, action, target, detail).await
     }
 
+    /// The latest entry of `action` on `target`: when, and by whom (their user name; `None`
+    /// for a user since removed, or none recorded).
+    pub async fn last_audit(
+        &self,
+        target: &str,
+        action: &str,
+    ) -> Result<Option<(String, Option<String>)>, Error> {
+        sqlx::query_as(
+            "SELECT a.at, u.username FROM audit a LEFT JOIN users u ON u.id = a.user_id \
+             WHERE a.target = ? AND a.action = ? ORDER BY a.id DESC LIMIT 1",
+        )
+        .bind(target)
+        .bind(action)
+        .fetch_optional(self.pool())
+        .await
+    }
+
     /// Append to the audit log an entry of what happened `at` (RFC 3339, as stored), which may
     /// be a while ago (a queued entry, [`super::audit_queue`]).
     pub async fn audit_at(

@@ -70,9 +70,23 @@ pub struct Session {
     pub accepted_by: Option<i64>,
     /// The therapist's clinical notes, once written.
     pub notes: Option<SessionNotes>,
+    /// Who started it and who last wrote its notes, from the audit log (`GET /sessions/{id}`
+    /// only; null in lists).
+    pub signed: Option<Signed>,
     /// What the record still lacks: `notes.stop_reason` when it ended early (an e-stop, a stop,
     /// a fault, an interruption) and nobody has said why.
     pub missing: Vec<String>,
+}
+
+/// Who did what to a session, from the audit log.
+#[derive(Clone, Debug, Default, PartialEq, serde::Serialize, utoipa::ToSchema)]
+pub struct Signed {
+    /// Who started it (user name; null if not recorded, or the user was removed).
+    pub started_by: Option<String>,
+    /// Who last wrote its notes.
+    pub notes_by: Option<String>,
+    /// When (RFC 3339).
+    pub notes_at: Option<String>,
 }
 
 /// A therapist's notes on a session.
@@ -225,6 +239,7 @@ impl TryFrom<Row> for Session {
             accepted_by: r.accepted_by,
             missing: Vec::new(),
             notes: r.notes.as_deref().map(decode).transpose()?,
+            signed: None,
         }
         .with_missing())
     }
