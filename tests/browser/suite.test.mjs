@@ -182,23 +182,38 @@ test('the dashboard', { timeout: 300000 }, async (t0) => {
     assert.equal((await admin.call('GET', `/patients/${id}`)).json.limits, null);
     assert.match(await page.textContent('.range'), /none yet/);
     await open(`/setup?patient=${id}`);
-    await page.waitForSelector('.preview canvas');
-    assert.match(await page.textContent('.preview-note'), /P-NORANGE has no safe range yet/);
+    await page.waitForFunction(() => /P-NORANGE has no safe range yet/.test(document.querySelector('.plan-summary')?.textContent || ''));
     await page.click('#schedule');
     await page.waitForSelector('.setup .problem:not([hidden])');
     assert.match(await page.textContent('.setup .problem'), /no safe range yet/);
     assert.equal((await admin.call('GET', `/sessions?patient_id=${id}`)).json.total, 0);
   });
 
-  await t.test('set-up shows the server\'s refusal verbatim', async () => {
+  await t.test('set-up plans an exercise in the patient\'s range and shows a refusal beside its field', async () => {
     const small = (await admin.call('POST', '/patients', { code: 'P-SMALL', notes: '',
       limits: { theta_max_deg: { FE: 10, AA: 20, PS: 40 }, theta_v_max_deg_s: { FE: 60, AA: 60, PS: 60 } } })).json;
-    const refused = await admin.call('POST', '/sessions', { patient_id: small.id, trajectory: 'group1', controller: 'dlfnn-ntsmc',
-      duration_s: 60, bounds: { target: 'error', theta_max_deg: { FE: 5, AA: 5, PS: 5 }, theta_v_max_deg_s: { FE: 10, AA: 10, PS: 10 } } });
-    assert.equal(refused.status, 422);
     await open(`/setup?patient=${small.id}`);
+    // The default exercise, planned by the server in this range: 80% of 10 deg each way.
+    await page.waitForFunction(() => /80% of flexion \(to -8 deg\)/.test(document.querySelector('.plan-summary')?.textContent || ''));
+    assert.match(await page.textContent('.plan-summary'), /^Lasts \d+ (min|s)/);
+    // Defaults from the range: a tenth of 10 deg is under the 3 deg floor.
+    assert.equal(await page.inputValue('#bound-theta-FE'), '3');
+    assert.equal(await page.textContent('label[for="amp-min"]'), 'Flexion (% of range)');
+    await page.fill('#amp-min', '120');
+    await page.waitForSelector('#amp-min-error:not([hidden])');
+    assert.match(await page.textContent('#amp-min-error'), /^each amplitude must be 0-100 % of the range/);
+    assert.equal(await page.getAttribute('#amp-min', 'aria-invalid'), 'true');
+    await shot('04-setup-field-error');
+    await page.click('#schedule');
+    await page.waitForSelector('#amp-min-error:not([hidden])');
+    assert.equal((await admin.call('GET', `/sessions?patient_id=${small.id}`)).json.total, 0, 'nothing stored');
+    // A research trajectory the range cannot hold: the server's refusal, as it says it.
+    const refused = await admin.call('POST', '/sessions', { patient_id: small.id, trajectory: 'group1', duration_s: 60 });
+    assert.equal(refused.status, 422);
+    await page.check('#mode-trajectory');
+    await page.selectOption('#trajectory', 'group1');
+    await page.fill('#duration', '60');
     await page.waitForSelector('.preview canvas');
-    assert.match(await page.textContent('.preview-note'), /Outside P-SMALL's safe range: FE/);
     await page.click('#schedule');
     await page.waitForSelector('.setup .problem:not([hidden])');
     assert.equal(await page.textContent('.setup .problem'), refused.json.detail);
@@ -208,9 +223,9 @@ test('the dashboard', { timeout: 300000 }, async (t0) => {
   await t.test('schedules a session and starts it from Today', async () => {
     await open(`/setup?patient=${patientId}`);
     await page.waitForSelector('.preview canvas');
+    await page.check('#mode-trajectory');
     await page.selectOption('#trajectory', 'group1');
     await page.fill('#duration', '1800');
-    await page.dispatchEvent('#duration', 'change');
     await page.waitForFunction(() => document.querySelector('.preview .u-title')?.textContent.includes('1800 s'));
     await shot('05-setup');
     await page.click('#schedule');
@@ -273,9 +288,15 @@ test('the dashboard', { timeout: 300000 }, async (t0) => {
     const rows = Number((await page.textContent('#plot-status')).match(/^([\d,]+) samples/)[1].replace(/,/g, ''));
     assert.equal(rows, s.samples, 'every stored sample was read for the plots');
     const href = await page.getAttribute('#csv-download', 'href');
-    const csv = await page.evaluate(async (u) => { const r = await fetch(u, { credentials: 'same-origin' }); return { status: r.status, type: r.headers.get('content-type'), head: (await r.text()).slice(0, 30) }; }, href);
+    const csv = await page.evaluate(async (u) => { const r = await fetch(u, { credentials: 'same-origin' }); return { status: r.status, name: r.headers.get('content-disposition'), head: (await r.text()).slice(0, 200) }; }, href);
     assert.equal(csv.status, 200);
-    assert.match(csv.head, /^k,t_s,/);
+    assert.match(csv.head, new RegExp(`^# Carpal session ${sessionId}; patient P-042;[^\\n]*\\nk,t_s,`));
+    assert.equal(csv.name, `attachment; filename="P-042_${s.started_at.slice(0, 10)}_session-${sessionId}.csv"`);
+    assert.equal(await page.getAttribute('#csv-download', 'download'), '', 'the server names the file');
+    // The report in a therapist's terms: patient and side, who ran it, what ran.
+    assert.match(await page.textContent('dl.summary'), /PatientP-042, right side affected/);
+    assert.match(await page.textContent('dl.summary'), /Therapistadmin/);
+    assert.equal(await page.textContent('#what-ran'), 'Research trajectory group1');
     // It was e-stopped: the report asks why, and takes the therapist's notes.
     assert.ok(await page.isVisible('#stop-reason-missing'));
     await page.fill('#notes-pain-before', '2');
@@ -294,7 +315,7 @@ test('the dashboard', { timeout: 300000 }, async (t0) => {
     assert.ok(await page.isVisible('#toast'));
     // The engineer's figures are folded away; the plots say in words what they show.
     assert.equal(await page.getAttribute('#engineering', 'open'), null, 'engineering detail closed by default');
-    assert.equal(await page.textContent('#engineering summary'), 'Engineering detail (timing, tracking)');
+    assert.equal(await page.textContent('#engineering summary'), 'Engineering detail (controller, timing, tracking)');
     assert.equal(await page.isVisible('#timing'), false);
     assert.match(await page.textContent('[data-plot="report-track-FE"] .plot-summary'), /^FE: θ and θd over [\d.]+ s: θ from −?[\d.]+ to −?[\d.]+ deg; θd from /);
     assert.equal(await page.getAttribute('[data-plot="report-track-FE"]', 'role'), 'figure');
@@ -313,10 +334,13 @@ test('the dashboard', { timeout: 300000 }, async (t0) => {
       for (const [x, y] of [[e.left + 6, e.top + 6], [e.right - 6, e.top + 6], [e.left + 6, e.bottom - 6], [e.right - 6, e.bottom - 6], [(e.left + e.right) / 2, (e.top + e.bottom) / 2]]) {
         if (!document.getElementById('estop').contains(document.elementFromPoint(x, y))) out.push(`covered at ${x},${y} by ${document.elementFromPoint(x, y)?.outerHTML.slice(0, 80)}`);
       }
-      const under = (sel) => [...document.querySelectorAll(sel)].filter((c) => {
+      // `hidden`: page content scrolled under the sticky header (and its banners) is covered by
+      // them, so a tap there cannot reach it: only what shows below them counts.
+      const under = (sel, hidden = -Infinity) => [...document.querySelectorAll(sel)].filter((c) => {
         if (c.closest('#estop') || !c.checkVisibility()) return false;
         const r = c.getBoundingClientRect();
-        return r.width > 0 && r.left < e.right && r.right > e.left && r.top < e.bottom && r.bottom > e.top;
+        return r.width > 0 && r.left < e.right && r.right > e.left && Math.max(r.top, hidden) < e.bottom && r.bottom > e.top
+          && r.bottom > hidden;
       }).map((c) => c.outerHTML.slice(0, 80));
       out.push(...under('header a, header button'));
       // Nothing runs wider than the screen: the header, its controls, the page.
@@ -328,7 +352,9 @@ test('the dashboard', { timeout: 300000 }, async (t0) => {
       }
       if (document.documentElement.scrollWidth > innerWidth) out.push(`the page scrolls sideways: ${document.documentElement.scrollWidth} > ${innerWidth}`);
       scrollTo(0, document.documentElement.scrollHeight);
-      out.push(...under('main a, main button, main input, main select, main textarea'));
+      const stuck = ['top', 'device-banner', 'storage-banner'].map((id) => document.getElementById(id))
+        .filter((x) => x.checkVisibility() && getComputedStyle(x).position === 'sticky').map((x) => x.getBoundingClientRect().bottom);
+      out.push(...under('main a, main button, main input, main select, main textarea', Math.max(-Infinity, ...stuck)));
       scrollTo(0, 0);
       return out;
     });
@@ -387,7 +413,7 @@ test('the dashboard', { timeout: 300000 }, async (t0) => {
     assert.match(await page.textContent(`tr[data-session="${sessionId}"]`), /stopped/);
     // Its only session was e-stopped: no trend yet, and the page says why (issue 13).
     assert.equal(await page.locator('.trends canvas').count(), 0);
-    assert.match(await page.textContent('.trends-left-out'), /1 stopped, faulted or interrupted session is left out/);
+    assert.match(await page.textContent('.trends-left-out'), /^Ended early, left out of the trends \(1\): .* \(stopped\)$/);
     await shot('09-history');
   });
 
@@ -448,14 +474,24 @@ test('the dashboard', { timeout: 300000 }, async (t0) => {
     assert.equal(p.limits.theta_v_max_deg_s.FE, 40);
     const hist = (await admin.call('GET', `/patients/${pat.id}/range-history`)).json;
     assert.equal(hist[0].source, `assessment:${aid}`);
-    // Inside the new range: hold the neutral posture, which the range holds (the wrist rests there).
+    // In the new range: wrist circles, added to the patient's program, then scheduled from it.
     await open(`/setup?patient=${pat.id}`);
-    await page.selectOption('#trajectory', 'hold');
-    await page.dispatchEvent('#trajectory', 'change');
-    await page.waitForFunction(() => document.querySelector('.preview-note')?.textContent.includes('Inside'));
+    await page.selectOption('#exercise', 'circumduction');
+    await page.fill('#dose', '2');
+    await page.waitForFunction(() => /Wrist circles.*2 repetitions/.test(document.querySelector('.plan-summary')?.textContent || ''));
+    await page.click('#add-to-program');
+    await page.waitForFunction(() => /Added to P-ASSESS's program/.test(document.querySelector('.plan-summary')?.textContent || ''));
+    const program = (await admin.call('GET', `/patients/${pat.id}/program`)).json;
+    assert.equal(program.exercises.length, 1);
+    assert.equal(program.exercises[0].exercise, 'circumduction');
+    await page.check('#mode-program');
+    await page.waitForSelector('ol.program li:has-text("Wrist circles")');
+    await shot('10b-setup-program');
     await page.click('#schedule');
     await page.waitForURL(new RegExp(`#/history/${pat.id}`));
-    assert.equal((await admin.call('GET', `/sessions?patient_id=${pat.id}`)).json.total, 1);
+    const planned = (await admin.call('GET', `/sessions?patient_id=${pat.id}`)).json;
+    assert.equal(planned.total, 1);
+    assert.deepEqual(planned.items[0].exercises, program.planned);
     await page.waitForSelector(`tr[data-assessment="${aid}"]`);
     // A short exercise inside the new range runs to its end: its outcomes show on the report,
     // and the patient page draws outcome and assessment trends (issue 13, part 5).
@@ -484,8 +520,37 @@ test('the dashboard', { timeout: 300000 }, async (t0) => {
     await page.waitForSelector('.outcome-trends [data-plot="trend-rom"] canvas');
     assert.equal(await page.locator('.outcome-trends canvas').count(), 3);
     assert.equal(await page.locator('.assessment-trends [data-plot="trend-passive-rom"] canvas').count(), 1);
-    assert.match(await page.textContent('h2:has(+ .outcome-trends)'), /Outcomes over 1 completed session/);
+    assert.match(await page.textContent('h3:has(+ .outcome-trends)'), /Outcomes over 1 completed session/);
     await shot('11-history-with-assessment');
+    // The program's session (wrist circles) runs too: the trends filter by exercise, and two
+    // sessions compare side by side.
+    const circles = planned.items[0];
+    assert.equal((await admin.call('POST', `/sessions/${circles.id}/start`)).status, 200);
+    for (let i = 0; i < 600 && (await admin.call('GET', `/sessions/${circles.id}`)).json.status === 'running'; i++) {
+      await new Promise((r) => setTimeout(r, 100));
+    }
+    assert.equal((await admin.call('GET', `/sessions/${circles.id}`)).json.status, 'completed');
+    await open(`/history/${pat.id}`);
+    await page.waitForFunction(() => /Outcomes over 2 completed sessions/.test(document.querySelector('.outcome-box h3')?.textContent || ''));
+    await page.selectOption('#trend-exercise', 'circumduction');
+    await page.waitForFunction(() => /Outcomes over 1 completed session$/.test(document.querySelector('.outcome-box h3')?.textContent || ''));
+    assert.equal(await page.locator('#trend-exercise option[value="circumduction"]').textContent(), 'Wrist circles (circumduction)');
+    await page.check(`input.compare[value="${circles.id}"]`);
+    assert.ok(await page.isDisabled('#compare-sessions'), 'two are compared, not one');
+    await page.check(`input.compare[value="${ex.id}"]`);
+    await page.click('#compare-sessions');
+    await page.waitForSelector('table.compare');
+    assert.match(await page.textContent('table.compare tr[data-compare="what"]'), /Wrist circles \(circumduction\): 70% of flexion/);
+    const reps = await page.textContent('table.compare tr[data-compare="repetitions"]');
+    assert.match(reps, /FE \d+ · AA \d+ · PS/, reps);
+    await shot('11b-history-compare');
+    // Repeat is one click: a new session like it, planned in the range as it is now.
+    await page.click(`tr[data-session="${circles.id}"] button.repeat`);
+    await page.waitForFunction(() => /scheduled now, like session/.test(document.getElementById('toast')?.textContent || ''));
+    const again = (await admin.call('GET', `/sessions?patient_id=${pat.id}&status=scheduled`)).json.items;
+    assert.equal(again.length, 1);
+    assert.deepEqual(again[0].exercises.map((e) => e.spec), circles.exercises.map((e) => e.spec));
+    await admin.call('DELETE', `/sessions/${again[0].id}`);
     await admin.call('POST', '/estop');
   });
 
@@ -496,17 +561,9 @@ test('the dashboard', { timeout: 300000 }, async (t0) => {
     const aid = (await admin.call('GET', `/patients/${assessPid}/sessions?limit=500`)).json.items
       .find((x) => x.kind !== 'exercise' && x.status === 'completed').id;
     const found = [];
-    // Known, and not this branch's to fix: web/js/views/setup.js is another engineer's file
-    // while it changes on main. Its bound fields need a label each (`aria-label`, e.g.
-    // "FE error bound θ̄ (deg)"). Listed here exactly, so that anything else still fails.
-    const KNOWN = { setup: { label: ['#bound-theta-FE', '#bound-omega-FE', '#bound-theta-AA', '#bound-omega-AA', '#bound-theta-PS', '#bound-omega-PS'] } };
     const check = async (name) => {
       for (const v of await axeRun()) {
-        const known = KNOWN[name]?.[v.id];
-        const rest = known ? v.targets.filter((x) => !known.includes(x)) : v.targets;
-        if (known) console.log(`axe ${name}: known ${v.impact} ${v.id}, to fix in setup.js: ${v.targets.filter((x) => known.includes(x)).join(', ')}`);
-        if (!rest.length) continue;
-        if (['critical', 'serious'].includes(v.impact)) found.push(`${name}: ${v.impact} ${v.id}: ${rest.join(', ')}`);
+        if (['critical', 'serious'].includes(v.impact)) found.push(`${name}: ${v.impact} ${v.id}: ${v.targets.join(', ')}`);
         else console.log(`axe ${name}: ${v.impact} ${v.id} (${v.targets.length}): ${v.targets.slice(0, 4).join(', ')}`);
       }
     };
@@ -524,6 +581,7 @@ test('the dashboard', { timeout: 300000 }, async (t0) => {
       ['history', `/history/${patientId}`, `tr[data-session="${sessionId}"]`],
       ['history with trends', `/history/${assessPid}`, '.outcome-trends canvas'],
       ['setup', `/setup?patient=${patientId}`, '.preview canvas'],
+      ['calendar week', '/today?view=week', '.week .day'],
       ['report', `/report/${sessionId}`, '.plot-grid.report canvas'],
       ['assessment start', `/assessment/new?patient=${assessPid}`, '#assess-passive-rom'],
       ['assessment result', `/assessment/${aid}`, 'tr[data-joint="FE"]'],
@@ -535,6 +593,13 @@ test('the dashboard', { timeout: 300000 }, async (t0) => {
       await page.waitForSelector(ready);
       await check(name);
     }
+    await open(`/setup?patient=${patientId}`);
+    await page.check('#mode-trajectory');
+    await page.waitForSelector('#trajectory', { state: 'visible' });
+    await page.waitForSelector('.preview canvas');
+    await check('setup, research');
+    await open('/lab');
+    await page.waitForSelector('#lab-form');
     await page.fill('#lab-duration', '2');
     await page.click('#run-compare');
     await page.waitForSelector('#lab-table thead th:nth-child(3)');
@@ -701,6 +766,53 @@ test('the dashboard', { timeout: 300000 }, async (t0) => {
     assert.equal(await page.textContent('#users-problem'), `no user ${vic.id}`);
   });
 
+  await t.test('the calendar: day and week views, navigation, a patient filter, overdue sessions', async () => {
+    const at = (days, hours) => { const d = new Date(); d.setDate(d.getDate() + days); d.setHours(hours, 0, 0, 0); return d; };
+    const other = (await admin.call('POST', '/patients', { code: 'P-CAL', notes: '',
+      limits: { theta_max_deg: { FE: 30, AA: 20, PS: 40 }, theta_v_max_deg_s: { FE: 60, AA: 60, PS: 60 } } })).json;
+    const make = async (pid, when, exercise) => {
+      const r = await admin.call('POST', '/sessions', { patient_id: pid, exercises: [{ exercise }], scheduled_for: when.toISOString() });
+      assert.equal(r.status, 201, JSON.stringify(r.json));
+      return r.json;
+    };
+    const overdue = await make(patientId, new Date(Date.now() - 120000), 'flexion-extension');
+    const tomorrow = await make(patientId, at(1, 10), 'circumduction');
+    const later = await make(other.id, at(2, 14), 'hold-stretch');
+    // A time in the past is refused, beside the field.
+    const past = await admin.call('POST', '/sessions', { patient_id: patientId, exercises: [{ exercise: 'flexion-extension' }], scheduled_for: at(-1, 10).toISOString() });
+    assert.equal(past.status, 422);
+    assert.equal(past.json.field, 'scheduled_for');
+    await open('/today');
+    await page.waitForSelector(`tr[data-session="${overdue.id}"]`);
+    assert.equal(await page.textContent(`tr[data-session="${overdue.id}"] .badge`), 'overdue');
+    assert.match(await page.textContent(`tr[data-session="${overdue.id}"]`), /Wrist flexion and extension/);
+    await page.click('#next');
+    await page.waitForSelector(`tr[data-session="${tomorrow.id}"]`);
+    assert.equal(await page.locator(`tr[data-session="${overdue.id}"]`).count(), 0);
+    await page.click('#view-week');
+    await page.waitForSelector('.week');
+    const day = (d) => `${d.getFullYear()}-${String(d.getMonth() + 1).padStart(2, '0')}-${String(d.getDate()).padStart(2, '0')}`;
+    // The week holding tomorrow: each session on its own day (the one two days on may fall in the next week).
+    assert.equal(await page.locator(`.week .day[data-date="${day(at(1, 10))}"] li[data-session="${tomorrow.id}"]`).count(), 1);
+    await shot('13-calendar-week');
+    await page.click('#today');
+    await page.waitForSelector(`.week .day[data-date="${day(new Date())}"] li[data-session="${overdue.id}"]`);
+    if (day(at(2, 14)) <= await page.getAttribute('.week .day:last-child', 'data-date')) {
+      await page.waitForSelector(`.week .day[data-date="${day(at(2, 14))}"] li[data-session="${later.id}"]`);
+      await page.selectOption('#calendar-patient', String(other.id));
+      await page.waitForFunction(() => new URLSearchParams(location.hash.split('?')[1]).get('patient'));
+      await page.waitForSelector(`li[data-session="${later.id}"]`);
+      assert.equal(await page.locator(`li[data-session="${overdue.id}"]`).count(), 0, 'filtered to P-CAL');
+    }
+    // Reschedule, then keep the time: the edit is left, the session stays.
+    await open('/today');
+    await page.click(`tr[data-session="${overdue.id}"] button.reschedule`);
+    await page.click(`tr[data-session="${overdue.id}"] button.keep-time`);
+    assert.ok(await page.isVisible(`tr[data-session="${overdue.id}"] button.reschedule`));
+    assert.equal((await admin.call('GET', `/sessions/${overdue.id}`)).json.status, 'scheduled');
+    for (const s of [overdue, tomorrow, later]) await admin.call('DELETE', `/sessions/${s.id}`);
+  });
+
   await t.test('a scheduler is offered no start control, and reschedules', async () => {
     const next = (await admin.call('POST', '/sessions', { patient_id: patientId, trajectory: 'hold', controller: 'pid', duration_s: 30,
       bounds: { target: 'error', theta_max_deg: { FE: 5, AA: 5, PS: 5 }, theta_v_max_deg_s: { FE: 10, AA: 10, PS: 10 } } })).json;
@@ -715,7 +827,8 @@ test('the dashboard', { timeout: 300000 }, async (t0) => {
     await login('sam', 'scheduler-pw-1');
     await page.waitForSelector(`tr[data-session="${next.id}"]`);
     page.off('request', onRequest);
-    assert.ok(loaded.includes('/js/views/today.js'), loaded.join(' '));
+    assert.ok(loaded.some((u) => u.endsWith('/js/views/today.js')), loaded.join(' '));
+    assert.ok(loaded.every((u) => !/^\/(js|css|vendor)\//.test(u)), `every file from its versioned path: ${loaded.join(' ')}`);
     assert.deepEqual(loaded.filter((u) => /uPlot|plot\.js|views\/(setup|live|report|lab|history)\.js/.test(u)), [], 'no uPlot for a scheduler\'s Today');
     assert.equal(await page.textContent('#whoami .role'), 'scheduler');
     await page.waitForSelector(`tr[data-session="${next.id}"]`);

@@ -141,7 +141,8 @@ export async function estop() {
 
 function startWorker() {
   if (app.worker) return;
-  app.worker = new Worker('/js/live-worker.js');
+  // Relative to this module: under the versioned path (/v/VERSION/js/) when the page is.
+  app.worker = new Worker(new URL('./live-worker.js', import.meta.url));
   app.worker.onmessage = (ev) => {
     const m = ev.data;
     if (m.type === 'event') {

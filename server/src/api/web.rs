@@ -18,7 +18,6 @@ pub const FILES: &[(&str, &[u8])] = files![
     "css/app.css",
     "js/api.js",
     "js/app.js",
-    "js/csv-worker.js",
     "js/live-worker.js",
     "js/plot.js",
     "js/roles.js",

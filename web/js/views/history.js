@@ -1,8 +1,11 @@
 // Patient history: every session with its status and metrics, the trends of the clinical
 // outcomes and assessment results (GET /patients/{id}/progress), and the tracking trends (RMSE,
 // e_m, settling time per joint), so progress shows at a glance.
-import { get, JOINTS, rangeText } from '../api.js';
-import { h, num, fmtDateTime, statusBadge, trajName } from '../util.js';
+import { get, post, JOINTS, rangeText } from '../api.js';
+import { h, num, fmtDateTime, statusBadge, toast } from '../util.js';
+import { sessionWhat } from './today.js';
+import { OUTCOMES } from './report.js';
+import { navigate } from '../app.js';
 import { can } from '../roles.js';
 import { plot, COLORS } from '../plot.js';
 
@@ -37,10 +40,11 @@ export async function render(main, { parts, app }) {
         h('td', h('a.button.secondary', { href: `#/assessment/${a.id}` }, 'Result'))))))));
   }
   const plots = [];
-  const trendPlot = (grid, name, title, yLabel, series, data) => {
+  const outcomePlots = [];
+  const trendPlot = (grid, name, title, yLabel, series, data, into = plots) => {
     const el = h('div.plot', { dataset: { plot: name } });
     grid.append(el);
-    plots.push(plot(el, { title, xLabel: 'date', yLabel, points: true, height: 220, time: true, series, data }));
+    into.push(plot(el, { title, xLabel: 'date', yLabel, points: true, height: 220, time: true, series, data }));
   };
   const when = (iso) => Date.parse(iso) / 1000;
   // max − min of a [min, max] pair; null where either end is.
@@ -48,24 +52,43 @@ export async function render(main, { parts, app }) {
   const perJoint = JOINTS.map((j) => ({ label: j, stroke: COLORS[j] }));
 
   // Outcomes are a completed session's only: a stopped or faulted one ended early, and the part
-  // it ran is not the exercise (it is in the table below, marked by its status).
-  const done = progress.sessions.filter((s) => s.outcomes);
-  const notDone = progress.sessions.length - done.length;
-  if (notDone) main.append(h('p.muted.trends-left-out', `${notDone} stopped, faulted or interrupted session${notDone === 1 ? ' is' : 's are'} left out of the trends.`));
-  if (done.length) {
+  // it ran is not the exercise. The trends can be narrowed to one exercise; the sessions that
+  // ended early are listed beside them, marked by how they ended.
+  const exerciseNames = [...new Set(progress.sessions.flatMap((s) => s.exercises))];
+  const byId = new Map(hist.items.map((s) => [s.id, s]));
+  const filter = h('select#trend-exercise', h('option', { value: '' }, 'All exercises'),
+    exerciseNames.map((n) => h('option', { value: n }, titleOf(hist.items, n))),
+    h('option', { value: '-' }, 'Research trajectories'));
+  const trendsBox = h('div.outcome-box');
+  const drawOutcomes = () => {
+    outcomePlots.splice(0).forEach((u) => u.dispose());
+    trendsBox.replaceChildren();
+    const f = filter.value;
+    const chosen = progress.sessions.filter((s) => !f || (f === '-' ? !s.exercises.length : s.exercises.includes(f)));
+    const done = chosen.filter((s) => s.outcomes);
+    const early = chosen.filter((s) => !s.outcomes && s.status !== 'completed');
+    if (early.length) {
+      trendsBox.append(h('p.muted.trends-left-out', `Ended early, left out of the trends (${early.length}): `,
+        early.map((s, i) => [i ? ', ' : '', h('a', { href: `#/report/${s.session_id}` }, `${fmtDateTime(s.started_at)} (${s.status})`)])));
+    }
+    if (!done.length) { trendsBox.append(h('p.empty', 'No completed session to show.')); return; }
     const grid = h('div.plot-grid.trends.outcome-trends');
-    main.append(h('h2', `Outcomes over ${done.length} completed session${done.length === 1 ? '' : 's'}`), grid);
+    trendsBox.append(h('h3', `Outcomes over ${done.length} completed session${done.length === 1 ? '' : 's'}`), grid);
     const x = done.map((s) => when(s.started_at));
-    const of = (f) => JOINTS.map((j) => done.map((s) => (s.outcomes[j] ? f(s.outcomes[j]) : null) ?? null));
-    trendPlot(grid, 'trend-rom', 'ROM reached (max − min)', '°', perJoint, [x, ...of((o) => span(o.rom_reached_deg))]);
-    trendPlot(grid, 'trend-resistance', 'Peak resistance', 'N·m', perJoint, [x, ...of((o) => o.resistance?.peak_nm)]);
-    trendPlot(grid, 'trend-sparc', 'Smoothness (SPARC, nearer 0 is smoother)', '', perJoint, [x, ...of((o) => o.sparc_median)]);
-    const pained = done.some((s) => s.pain_after != null || s.pain_before != null);
-    if (pained) {
+    const of = (fn) => JOINTS.map((j) => done.map((s) => (s.outcomes[j] ? fn(s.outcomes[j]) : null) ?? null));
+    trendPlot(grid, 'trend-rom', 'ROM reached (max − min)', '°', perJoint, [x, ...of((o) => span(o.rom_reached_deg))], outcomePlots);
+    trendPlot(grid, 'trend-resistance', 'Peak resistance', 'N·m', perJoint, [x, ...of((o) => o.resistance?.peak_nm)], outcomePlots);
+    trendPlot(grid, 'trend-sparc', 'Smoothness (SPARC, nearer 0 is smoother)', '', perJoint, [x, ...of((o) => o.sparc_median)], outcomePlots);
+    if (done.some((s) => s.pain_after != null || s.pain_before != null)) {
       trendPlot(grid, 'trend-pain', 'Pain (NRS 0-10)', '',
         [{ label: 'before', stroke: COLORS.ref }, { label: 'after', stroke: COLORS.bound }],
-        [x, done.map((s) => s.pain_before), done.map((s) => s.pain_after)]);
+        [x, done.map((s) => s.pain_before), done.map((s) => s.pain_after)], outcomePlots);
     }
+  };
+  if (progress.sessions.length) {
+    filter.addEventListener('change', drawOutcomes);
+    main.append(h('div.view-head', h('h2', 'Outcomes'), h('label.inline', { for: 'trend-exercise' }, 'Exercise ', filter)), trendsBox);
+    drawOutcomes();
   }
   const measured = progress.assessments.filter((a) => a.complete && a.status === 'completed');
   if (measured.length) {
@@ -106,19 +129,58 @@ export async function render(main, { parts, app }) {
     main.append(h('p.empty', 'No sessions yet.'));
   } else {
     const metricCells = (s, key) => JOINTS.map((j) => h('td.num', s.metrics ? num(s.metrics[j]?.[key]) : '—'));
-    main.append(h('div.scroll', h('table.list.history',
+    const compareBox = h('section#compare', { 'aria-live': 'polite' });
+    const picked = () => [...main.querySelectorAll('input.compare:checked')].map((c) => byId.get(Number(c.value)));
+    const compareBtn = h('button.secondary#compare-sessions', { type: 'button', disabled: true,
+      onclick: () => compareBox.replaceChildren(compareTable(picked())) }, 'Compare the two chosen');
+    const repeat = async (s) => {
+      try {
+        const n = await post(`/sessions/${s.id}/repeat`, {});
+        toast(`Session ${n.id} scheduled now, like session ${s.id}`);
+        navigate('#/today');
+      } catch (e) { toast(e.message, 'error'); }
+    };
+    main.append(h('p.muted', 'Tick two sessions to compare them side by side. ', compareBtn), h('div.scroll', h('table.list.history',
       h('thead',
-        h('tr', h('th', { rowSpan: 2 }, 'When'), h('th', { rowSpan: 2 }, 'Trajectory'), h('th', { rowSpan: 2 }, 'Controller'),
+        h('tr', h('th', { rowSpan: 2 }, h('span.sr-only', 'Compare')), h('th', { rowSpan: 2 }, 'When'), h('th', { rowSpan: 2 }, 'Exercise'), h('th', { rowSpan: 2 }, 'Controller'),
           h('th', { rowSpan: 2 }, 'Status'), h('th', { colSpan: 3 }, 'RMSE (°)'), h('th', { colSpan: 3 }, 'e_m (°)'), h('th', { colSpan: 3 }, 't_s (s)'), h('th', { rowSpan: 2 }, h('span.sr-only', 'Actions'))),
         h('tr', [0, 1, 2].flatMap(() => JOINTS.map((j) => h('th.num', j))))),
       h('tbody', sessions.slice().reverse().map((s) => h('tr', { dataset: { session: s.id } },
+        h('td', FINISHED.includes(s.status) ? h('input.compare', { type: 'checkbox', value: s.id, 'aria-label': `Compare session ${s.id}`,
+          onchange: () => { compareBtn.disabled = picked().length !== 2; } }) : null),
         h('td', fmtDateTime(s.started_at || s.scheduled_for)),
-        h('td', trajName(s.trajectory)),
+        h('td', sessionWhat(s)),
         h('td', s.controller),
         h('td', statusBadge(s.status, s.reason)),
         metricCells(s, 'rmse_deg'), metricCells(s, 'e_m_deg'), metricCells(s, 't_s_s'),
-        h('td', FINISHED.includes(s.status) ? h('a.button.secondary', { href: `#/report/${s.id}` }, 'Report')
-          : s.status === 'running' ? h('a.button.primary', { href: `#/live/${s.id}` }, 'Live') : null)))))));
+        h('td.actions', h('div', FINISHED.includes(s.status) ? h('a.button.secondary', { href: `#/report/${s.id}` }, 'Report')
+          : s.status === 'running' ? h('a.button.primary', { href: `#/live/${s.id}` }, 'Live') : null,
+        FINISHED.includes(s.status) && can(app.user, 'schedule')
+          ? h('button.secondary.repeat', { type: 'button', onclick: () => repeat(s) }, 'Repeat') : null))))))), compareBox);
   }
-  return () => plots.forEach((u) => u.dispose());
+  return () => [...plots, ...outcomePlots].forEach((u) => u.dispose());
+}
+
+// An exercise's title from any session that ran it.
+function titleOf(sessions, name) {
+  for (const s of sessions) {
+    const e = s.exercises?.find((x) => x.spec.exercise === name);
+    if (e) return e.title;
+  }
+  return name;
+}
+
+// Two sessions side by side: what ran, how it ended, the outcomes per joint, the notes.
+function compareTable([a, b]) {
+  const row = (label, f, key) => h('tr', key ? { dataset: { compare: key } } : {}, h('th', { scope: 'row' }, label), h('td', f(a)), h('td', f(b)));
+  const outcome = (fn) => (s) => (s.outcomes ? JOINTS.map((j) => `${j} ${s.outcomes[j] ? fn(s.outcomes[j]) : '—'}`).join(' · ') : 'none (did not complete)');
+  return h('div.scroll', h('table.list.compare',
+    h('caption', `Session ${a.id} and session ${b.id}`),
+    h('thead', h('tr', h('td'), [a, b].map((s) => h('th', { scope: 'col' }, h('a', { href: `#/report/${s.id}` }, `Session ${s.id}, ${fmtDateTime(s.started_at)}`))))),
+    h('tbody',
+      row('Exercise', (s) => (s.exercises?.length ? s.exercises.map((e) => e.summary).join('; ') : sessionWhat(s)), 'what'),
+      row('Status', (s) => statusBadge(s.status, s.reason)),
+      OUTCOMES.map(([k, label, cell]) => row(label, outcome(cell), k)),
+      row('Pain before → after', (s) => `${s.notes?.pain_before ?? '—'} → ${s.notes?.pain_after ?? '—'}`),
+      row('Notes', (s) => s.notes?.text || '—'))));
 }

@@ -1,6 +1,8 @@
-// The report after a session: the paper's table metrics per joint, the tracking and error plots
-// of the whole session (from samples.csv, decimated while streaming), the loop timing, the CSV.
-import { get, api, JOINTS } from '../api.js';
+// The report after a session, in a therapist's terms: patient, therapist, date, what ran in
+// plain words, outcomes with the ROM reached against the patient's range, notes and who signed
+// them; the plots of the whole session from the server's decimated series (min/max per column,
+// GET /sessions/{id}/samples/decimated); the engineering figures folded away; the CSV.
+import { get, api, JOINTS, RANGE_ENDS, lengthText } from '../api.js';
 import { h, num, fmtDateTime, statusBadge, trajName, problemBox, toast } from '../util.js';
 import { can } from '../roles.js';
 import { plot, COLORS, constant } from '../plot.js';
@@ -15,35 +17,47 @@ const TIMING = [
   ['wake_p999_us', 'wake-up p99.9 (µs)', 1], ['wake_max_us', 'wake-up max (µs)', 1], ['overruns', 'overruns', 0],
   ['compute_p99_us', 'compute p99 (µs)', 1], ['compute_max_us', 'compute max (µs)', 1],
 ];
-const ch = (field, j) => 1 + ['theta_d_deg', 'theta_deg', 'e1_deg', 'u_bar'].indexOf(field) * 3 + j;
+// The decimated series' channels the plots draw, in the order draw() reads them.
+const FIELDS = ['theta_d_deg', 'theta_deg', 'e1_deg', 'u_bar'];
+const ch = (field, j) => 1 + FIELDS.indexOf(field) * 3 + j;
+
+// What a session ran, in words: its exercises' summaries, or its trajectory's name.
+const whatRan = (s) => (s.exercises?.length ? h('ul.plain', s.exercises.map((e) => h('li', e.summary)))
+  : `Research trajectory ${trajName(s.trajectory)}`);
 
 export async function render(main, { parts, app }) {
   const id = Number(parts[0]);
   const s = await get(`/sessions/${id}`);
   const p = await get(`/patients/${s.patient_id}`).catch(() => null);
   const csvUrl = `/api/v1/sessions/${id}/samples.csv`;
+  const ran = s.started_at && s.ended_at ? (Date.parse(s.ended_at) - Date.parse(s.started_at)) / 1000 : null;
   main.append(h('div.view-head',
     h('h1', `Report: session ${id}`, p ? h('span.muted', ` · ${p.code}`) : null),
     h('div.buttons',
-      can(app.user, 'export') && s.samples > 0 ? h('a.button.secondary#csv-download', { href: csvUrl, download: `session-${id}.csv` }, 'Download CSV') : null,
+      // The server names the file (patient code, date): `download` without a name keeps it.
+      can(app.user, 'export') && s.samples > 0 ? h('a.button.secondary#csv-download', { href: csvUrl, download: '' }, 'Download CSV') : null,
+      h('button.secondary#print-report', { type: 'button', onclick: () => window.print() }, 'Print'),
       p ? h('a.button.secondary', { href: `#/history/${p.id}` }, 'Patient history') : null)),
   h('dl.summary',
+    h('dt', 'Patient'), h('dd', p ? `${p.code}${p.side ? `, ${p.side} side affected` : ''}` : `#${s.patient_id}`),
+    h('dt', 'Therapist'), h('dd', s.signed?.started_by || '—'),
+    h('dt', 'Date'), h('dd', fmtDateTime(s.started_at || s.scheduled_for)),
+    h('dt', 'Exercise'), h('dd#what-ran', whatRan(s)),
     h('dt', 'Status'), h('dd', statusBadge(s.status, s.reason)),
-    h('dt', 'Trajectory'), h('dd', trajName(s.trajectory)),
-    h('dt', 'Controller'), h('dd', s.controller),
-    h('dt', 'Duration'), h('dd', `${s.duration_s} s planned`),
-    h('dt', 'Started'), h('dd', fmtDateTime(s.started_at)),
-    h('dt', 'Ended'), h('dd', fmtDateTime(s.ended_at)),
-    h('dt', 'Samples'), h('dd', `${s.samples.toLocaleString()} stored, ${s.dropped_samples} dropped`),
-    h('dt', 'Bounds'), h('dd', `${s.bounds.target}: ${JOINTS.map((j) => `${j} ${s.bounds.theta_max_deg[j]}° / ${s.bounds.theta_v_max_deg_s[j]}°/s`).join(', ')}`)));
+    h('dt', 'Length'), h('dd', `${lengthText(s.duration_s)} planned${ran !== null ? `, ${lengthText(ran)} run` : ''}`)));
 
   main.append(notesForm(s, app));
   // An assessment's result is on its own page; outcomes are an exercise's.
-  if (s.kind === 'exercise') main.append(outcomesTable(s));
+  if (s.kind === 'exercise') main.append(outcomesTable(s, p));
 
-  // The engineer's figures (the paper's tracking metrics, the loop's timing in µs), folded away:
-  // a therapist reads the outcomes and the plots, and they are not printed.
-  main.append(h('details.engineering#engineering', h('summary', 'Engineering detail (timing, tracking)'),
+  // The engineer's figures (the controller, the bounds, the paper's tracking metrics, the loop's
+  // timing in µs), folded away: a therapist reads the outcomes and the plots, and they are not
+  // printed.
+  main.append(h('details.engineering#engineering', h('summary', 'Engineering detail (controller, timing, tracking)'),
+    h('dl.summary',
+      h('dt', 'Controller'), h('dd', s.controller),
+      h('dt', 'Safety limits'), h('dd', `on ${s.bounds.target === 'error' ? 'the deviation from the planned path' : 'the joint angle'}: ${JOINTS.map((j) => `${j} θ̄ ${s.bounds.theta_max_deg[j]}°, θ̄v ${s.bounds.theta_v_max_deg_s[j]}°/s`).join('; ')}`),
+      h('dt', 'Samples'), h('dd', `${s.samples.toLocaleString()} stored, ${s.dropped_samples} dropped`)),
     s.metrics ? [h('h2', 'Tracking metrics'), h('table.list.metrics#metrics',
       h('thead', h('tr', h('th', 'metric'), JOINTS.map((j) => h('th.num', j)))),
       h('tbody', METRICS.map(([k, label, d]) => h('tr', { dataset: { metric: k } }, h('th', label),
@@ -53,7 +67,7 @@ export async function render(main, { parts, app }) {
       h('tbody', TIMING.map(([k, label, d]) => h('tr', h('th', label), h('td.num', num(s.timing[k], d))))))] : null));
 
   const plots = [];
-  let worker = null;
+  let alive = true;
   if (s.samples > 0) {
     const status = h('p.muted#plot-status', 'Loading samples…');
     const grid = h('div.plot-grid.report');
@@ -61,22 +75,15 @@ export async function render(main, { parts, app }) {
     if (!can(app.user, 'export')) {
       status.textContent = 'Your role may not export samples, so the plots of the samples are not shown.';
     } else {
-      worker = new Worker('/js/csv-worker.js');
-      worker.onmessage = (ev) => {
-        const m = ev.data;
-        if (m.type === 'progress') status.textContent = `Loading samples… ${m.rows.toLocaleString()}`;
-        else if (m.type === 'error') status.textContent = `Cannot load the samples: ${m.detail}`;
-        else if (m.type === 'done') {
-          status.textContent = `${m.rows.toLocaleString()} samples, drawn as ${m.cols[0].length / 2} columns (min/max per column).`;
-          draw(grid, s, m.cols, plots);
-          worker.terminate();
-          worker = null;
-        }
-      };
-      worker.postMessage({ url: csvUrl, total: s.samples, columns: 1200 });
+      get(`/sessions/${id}/samples/decimated?columns=1200`).then((d) => {
+        if (!alive) return;
+        const cols = [d.t_s, ...FIELDS.flatMap((f) => JOINTS.map((j) => d.channels[`${f}_${j}`]))];
+        status.textContent = `${d.samples.toLocaleString()} samples, drawn as ${d.t_s.length / 2} columns (min/max per column).`;
+        draw(grid, s, cols, plots);
+      }, (e) => { if (alive) status.textContent = `Cannot load the samples: ${e.message}`; });
     }
   }
-  return () => { worker?.terminate(); plots.forEach((u) => u.dispose()); };
+  return () => { alive = false; plots.forEach((u) => u.dispose()); };
 }
 
 function draw(grid, s, c, plots) {
@@ -119,7 +126,7 @@ export const OUTCOMES = [
   ['sparc', 'Smoothness (SPARC; nearer 0 is smoother)', (o) => num(o.sparc_median, 2)],
 ];
 
-function outcomesTable(s) {
+function outcomesTable(s, p) {
   if (!s.outcomes) {
     return h('section#outcomes', h('h2', 'Outcomes'), h('p.muted', s.status === 'running'
       ? 'The session is still running; outcomes come when it completes.'
@@ -128,17 +135,25 @@ function outcomesTable(s) {
   return h('section#outcomes', h('h2', 'Outcomes'), h('table.list.outcomes',
     h('thead', h('tr', h('th', 'outcome'), JOINTS.map((j) => h('th.num', j)))),
     h('tbody', OUTCOMES.map(([k, label, cell]) => h('tr', { dataset: { outcome: k } }, h('th', label),
-      JOINTS.map((j) => h('td.num', { dataset: { joint: j } }, s.outcomes[j] ? cell(s.outcomes[j]) : '—')))))),
+      JOINTS.map((j) => h('td.num', { dataset: { joint: j } }, s.outcomes[j] ? cell(s.outcomes[j]) : '—')))),
+    // The ROM reached against the patient's safe range (their range now: it may have changed
+    // since the session).
+    p?.limits ? h('tr', { dataset: { outcome: 'range' } }, h('th', `Safe range now (°, ${JOINTS.map((j) => RANGE_ENDS[j].join('…')).join(' / ')})`),
+      JOINTS.map((j) => h('td.num', { dataset: { joint: j } }, p.limits.range_deg[j].map((x) => num(x, 1)).join(' … ')))) : null)),
   h('p.muted', 'Resistance is estimated by the controller, less the robot\'s own share from a replay on its model; on a real robot the model\'s errors count as the patient\'s.'));
 }
 
 // The therapist's notes (PUT /sessions/{id}/notes): pain before and after (NRS 0-10), fatigue,
 // why it ended early (asked for when it did), free text.
+// Who signed the notes, and when.
+const signedLine = (s) => (s.signed?.notes_by
+  ? h('p.muted#notes-signed', `Signed by ${s.signed.notes_by}, ${fmtDateTime(s.signed.notes_at)}`) : null);
+
 function notesForm(s, app) {
   const n = s.notes || {};
   const missing = (s.missing || []).includes('notes.stop_reason');
   if (!can(app.user, 'editPatients')) {
-    return h('section.notes#notes', h('h2', 'Notes'),
+    return h('section.notes#notes', h('h2', 'Notes'), signedLine(s),
       s.notes ? h('p', `Pain ${n.pain_before ?? '—'} → ${n.pain_after ?? '—'} / 10 · fatigue ${n.fatigue ?? '—'} / 10. ${n.stop_reason ? `Ended early: ${n.stop_reason}. ` : ''}${n.text || ''}`) : h('p.muted', 'No notes.'),
       missing ? h('p.warn', 'It ended early and nobody has said why.') : null);
   }
@@ -152,7 +167,7 @@ function notesForm(s, app) {
     return v === '' ? null : Number(v);
   };
   const early = ['stopped', 'faulted', 'interrupted'].includes(s.status);
-  return h('section.notes#notes', h('h2', 'Notes'),
+  return h('section.notes#notes', h('h2', 'Notes'), signedLine(s),
     h('p', scale('notes-pain-before', 'Pain before', n.pain_before), scale('notes-pain-after', 'Pain after', n.pain_after),
       scale('notes-fatigue', 'Fatigue', n.fatigue)),
     early ? h('p', h('label', { for: 'notes-stop-reason' }, 'Why it ended early'), reason,

@@ -265,6 +265,7 @@ export async function render(main, { query, app }) {
     exerciseBox.hidden = m !== 'exercise';
     programBox.hidden = m !== 'program';
     trajBox.hidden = m !== 'trajectory';
+    if (m === 'trajectory' && advanced) advanced.open = true;
     const p = patient();
     if (!p.limits) {
       summary.replaceChildren(h('p.warn', `${p.code} has no safe range yet: enter one on the patient's page, or accept an assessment's suggestion. No session can be scheduled until then.`));
