@@ -604,6 +604,20 @@ test('the dashboard', { timeout: 300000 }, async (t0) => {
     await page.click('#run-compare');
     await page.waitForSelector('#lab-table thead th:nth-child(3)');
     await check('lab result');
+    // The therapist's pages on a tablet (1024x768): the same checks, nothing wider than the
+    // screen, and a screenshot of each to look at.
+    await page.setViewportSize({ width: 1024, height: 768 });
+    for (const [name, route, ready] of [['setup', `/setup?patient=${patientId}`, '.preview canvas'],
+      ['calendar week', '/today?view=week', '.week .day'], ['report', `/report/${sessionId}`, '.plot-grid.report canvas'],
+      ['history', `/history/${assessPid}`, '.outcome-trends canvas']]) {
+      await open(route);
+      await page.waitForSelector(ready);
+      await check(`${name} at 1024`);
+      const wide = await page.evaluate(() => document.documentElement.scrollWidth - innerWidth);
+      assert.ok(wide <= 0, `${name} at 1024x768 scrolls sideways by ${wide} px`);
+      await page.screenshot({ path: join(ART, `14-${name.replace(' ', '-')}-1024.png`), fullPage: true });
+    }
+    await page.setViewportSize({ width: 1366, height: 768 });
     // The live view of a running session, then the same page after its E-STOP.
     const run = (await admin.call('POST', '/sessions', { patient_id: patientId, trajectory: 'group1', controller: 'dlfnn-ntsmc',
       duration_s: 1800, bounds: { target: 'error', theta_max_deg: { FE: 5, AA: 5, PS: 5 }, theta_v_max_deg_s: { FE: 10, AA: 10, PS: 10 } } })).json;

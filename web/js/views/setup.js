@@ -199,7 +199,7 @@ export async function render(main, { query, app }) {
     });
     speedKind.value = 'peak';
     speed.input.value = '';
-    speed.input.placeholder = `default, at most ${e.defaults.peak_speed_deg_s}`;
+    speed.input.placeholder = `auto, ≤ ${e.defaults.peak_speed_deg_s}`;
     doseKind.value = 'reps';
     dose.input.value = e.defaults.repetitions;
     sets.input.value = e.defaults.sets;
