@@ -296,6 +296,10 @@ test('the dashboard', { timeout: 300000 }, async (t0) => {
     // The report in a therapist's terms: patient and side, who ran it, what ran.
     assert.match(await page.textContent('dl.summary'), /PatientP-042, right side affected/);
     assert.match(await page.textContent('dl.summary'), /Therapistadmin/);
+    // How long it ran, in control periods (the virtual clock runs faster than the wall's).
+    const ranS = Math.round(s.timing.periods / 1000);
+    const ranText = ranS >= 60 ? `${Math.floor(ranS / 60)} min${ranS % 60 ? ` ${ranS % 60} s` : ''}` : `${ranS} s`;
+    assert.match(await page.textContent('dl.summary'), new RegExp(`Length30 min planned, ${ranText} run`));
     assert.equal(await page.textContent('#what-ran'), 'Research trajectory group1');
     // It was e-stopped: the report asks why, and takes the therapist's notes.
     assert.ok(await page.isVisible('#stop-reason-missing'));

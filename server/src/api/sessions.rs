@@ -231,7 +231,7 @@ async fn store_session(
     scheduled_for: String,
     by: i64,
 ) -> ApiResult<Session> {
-    Ok(state
+    let mut s = state
         .store
         .create_session(&StoredSession {
             patient_id,
@@ -244,7 +244,10 @@ async fn store_session(
             scheduled_for,
             created_by: by,
         })
-        .await?)
+        .await?;
+    // Nobody has started it or signed its notes yet.
+    s.signed = Some(Default::default());
+    Ok(s)
 }
 
 /// Schedule a session.
@@ -391,12 +394,23 @@ pub async fn list(
     Ok(Json(p.page(items, total)))
 }
 
+/// One session, as every answer about one shows it: with who started it and who signed its
+/// notes.
 async fn find(state: &AppState, id: i64) -> ApiResult<Session> {
-    state
+    let mut s = state
         .store
         .session(id)
         .await?
-        .ok_or_else(|| ApiError::NotFound(format!("no session {id}")))
+        .ok_or_else(|| ApiError::NotFound(format!("no session {id}")))?;
+    let target = format!("session:{id}");
+    let started = state.store.last_audit(&target, "start").await?;
+    let notes = state.store.last_audit(&target, "notes").await?;
+    s.signed = Some(crate::store::sessions::Signed {
+        started_by: started.and_then(|(_, by)| by),
+        notes_by: notes.as_ref().and_then(|(_, by)| by.clone()),
+        notes_at: notes.map(|(at, _)| at),
+    });
+    Ok(s)
 }
 
 /// One session: configuration, status (while running, the samples stored so far), and once
@@ -411,14 +425,6 @@ pub async fn get(
     Id(id): Id,
 ) -> ApiResult<Json<Session>> {
     let mut s = find(&state, id).await?;
-    let target = format!("session:{id}");
-    let started = state.store.last_audit(&target, "start").await?;
-    let notes = state.store.last_audit(&target, "notes").await?;
-    s.signed = Some(crate::store::sessions::Signed {
-        started_by: started.and_then(|(_, by)| by),
-        notes_by: notes.as_ref().and_then(|(_, by)| by.clone()),
-        notes_at: notes.map(|(at, _)| at),
-    });
     if s.status == Status::Running {
         // While it runs: the samples stored so far.
         s.samples = state.store.sample_count(id).await?;

@@ -439,10 +439,8 @@ fn plan_one(
         })?;
     }
     let sides = range.range_deg.to_array();
-    let mut targets = sides.map(|_| [0.0; 2]);
-    for (j, t) in targets.iter_mut().enumerate() {
-        *t = [home[j], home[j]];
-    }
+    // Joints it does not move stay at neutral.
+    let mut targets: PerJoint<[f64; 2]> = home.map(|n| [n, n]);
     for &j in &joints {
         let i = j.index();
         targets[i] = [

@@ -70,8 +70,8 @@ pub struct Session {
     pub accepted_by: Option<i64>,
     /// The therapist's clinical notes, once written.
     pub notes: Option<SessionNotes>,
-    /// Who started it and who last wrote its notes, from the audit log (`GET /sessions/{id}`
-    /// only; null in lists).
+    /// Who started it and who last wrote its notes, from the audit log (in the answers about one
+    /// session; null in lists).
     pub signed: Option<Signed>,
     /// What the record still lacks: `notes.stop_reason` when it ended early (an e-stop, a stop,
     /// a fault, an interruption) and nobody has said why.

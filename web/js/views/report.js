@@ -30,7 +30,9 @@ export async function render(main, { parts, app }) {
   const s = await get(`/sessions/${id}`);
   const p = await get(`/patients/${s.patient_id}`).catch(() => null);
   const csvUrl = `/api/v1/sessions/${id}/samples.csv`;
-  const ran = s.started_at && s.ended_at ? (Date.parse(s.ended_at) - Date.parse(s.started_at)) / 1000 : null;
+  // How long it ran: its control periods at 1 kHz (wall-clock timestamps would not do on the
+  // virtual clock, which runs faster than time).
+  const ran = s.ended_at ? (s.timing?.periods ?? s.samples + s.dropped_samples) / 1000 : null;
   main.append(h('div.view-head',
     h('h1', `Report: session ${id}`, p ? h('span.muted', ` · ${p.code}`) : null),
     h('div.buttons',
