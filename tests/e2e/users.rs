@@ -151,9 +151,16 @@ fn a_new_password_replaces_the_old_one() {
         "therapist -> researcher"
     );
 
-    // An admin may set their own password; it signs them out too.
+    // An admin may set their own password, with their current one; it signs them out too.
     let me = id_of(&app, &admin, "admin");
-    patch_user(&app, &admin, me, &json!({"password": "admin-password-2"})).expect(200);
+    let r = patch_user(&app, &admin, me, &json!({"password": "admin-password-2"}));
+    r.problem(422);
+    assert_eq!(r.json()["field"], "current_password");
+    let wrong = json!({"password": "admin-password-2", "current_password": "not-it-at-all"});
+    patch_user(&app, &admin, me, &wrong).problem(403);
+    app.get("/me", Some(&admin)).expect(200);
+    let right = json!({"password": "admin-password-2", "current_password": ADMIN_PASSWORD});
+    patch_user(&app, &admin, me, &right).expect(200);
     app.get("/me", Some(&admin)).problem(401);
     let admin = app.login("admin", "admin-password-2");
     app.get("/users", Some(&admin)).expect(200);

@@ -72,7 +72,8 @@ pub fn prepare_dummy_hash() {
     LazyLock::force(&DUMMY_HASH);
 }
 
-fn verify_password(password: &str, hash: &str) -> bool {
+/// Whether `password` matches the argon2 `hash` (blocking: run it through the hash gate).
+pub(crate) fn verify_password(password: &str, hash: &str) -> bool {
     PasswordHash::new(hash)
         .map(|h| {
             Argon2::default()

@@ -1,7 +1,7 @@
 //! User management (admin): list, create, change the role or password of, and remove users.
 
 use super::AppState;
-use super::auth::{CurrentUser, hash_password};
+use super::auth::{CurrentUser, hash_password, verify_password};
 use super::error::{ApiError, ApiJson, ApiResult};
 use super::error::{Id, Problem};
 use super::permissions::{Allowed, ChangeUsers, CreateUsers, ListUsers, RemoveUsers};
@@ -31,6 +31,32 @@ async fn hash(state: &AppState, password: String) -> ApiResult<String> {
         .await
         .map_err(|_| ApiError::Unavailable("too many passwords are being hashed; retry".into()))?
         .map_err(ApiError::Internal)
+}
+
+/// Refuse a change of `username`'s own password without their current one.
+async fn check_current_password(
+    state: &AppState,
+    username: &str,
+    current: Option<String>,
+) -> ApiResult<()> {
+    let Some(current) = current else {
+        return Err(ApiError::InvalidField(
+            "current_password".into(),
+            "give your current password to change your own".into(),
+        ));
+    };
+    let stored = state.store.user_by_name(username).await?.map(|(_, h)| h);
+    let ok = state
+        .hasher
+        .run(move || stored.is_some_and(|h| verify_password(&current, &h)))
+        .await
+        .map_err(|_| ApiError::Unavailable("too many passwords are being hashed; retry".into()))?;
+    if !ok {
+        return Err(ApiError::Forbidden(
+            "your current password is not that".into(),
+        ));
+    }
+    Ok(())
 }
 
 /// Log what the admin `me` did to `user`.
@@ -127,6 +153,9 @@ pub struct UserPatch {
     /// New password: at least 8 characters.
     #[schema(min_length = 8)]
     pub password: Option<String>,
+    /// Your current password: needed to change your own (so that a browser left signed in
+    /// cannot lock its owner out); ignored for another user's.
+    pub current_password: Option<String>,
 }
 
 fn not_found(id: i64) -> ApiError {
@@ -182,6 +211,9 @@ pub async fn change_user(
     }
     if role.is_none() && body.password.is_none() {
         return Ok(Json(user));
+    }
+    if body.password.is_some() && id == me.user.id {
+        check_current_password(&state, &user.username, body.current_password).await?;
     }
     let hash = match body.password {
         Some(pw) => Some(hash(&state, pw).await?),

@@ -81,11 +81,15 @@ function userRow(u, me, problem) {
   const reset = h('button.secondary.reset-password', { type: 'button', onclick: () => {
     const pw = h('input.new-password', { type: 'password', minLength: 8, autocomplete: 'new-password',
       'aria-label': `New password for ${u.username}`, placeholder: 'new password' });
+    // Your own password only with your current one (the server asks for it).
+    const current = self ? h('input.current-password', { type: 'password', autocomplete: 'current-password',
+      'aria-label': 'Your current password', placeholder: 'current password' }) : null;
     const save = h('button.primary.save-password', { type: 'button', onclick: () => {
       if ([...pw.value].length < 8) { problem.show(new Error('password must have at least 8 characters')); return; }
-      act(() => patch(`/users/${u.id}`, { password: pw.value }), self ? 'New password set; sign in again' : `New password for ${u.username}; they sign in again`);
+      const body = self ? { password: pw.value, current_password: current.value } : { password: pw.value };
+      act(() => patch(`/users/${u.id}`, body), self ? 'New password set; sign in again' : `New password for ${u.username}; they sign in again`);
     } }, 'Save');
-    reset.replaceWith(pw, save);
+    reset.replaceWith(...[current, pw, save].filter(Boolean));
     pw.focus();
   } }, 'Reset password');
   const remove = self ? null : h('button.danger-outline.remove-user', { type: 'button', onclick: () => {
