@@ -75,10 +75,14 @@ export async function render(main, { parts, app }) {
     grid.append(el);
     const series = [{ label: `θ ${name}`, stroke: COLORS[name], width: 3 }, { label: `θd ${name}`, stroke: COLORS.ref, dash: [8, 4] }];
     if (!errBounds) series.push({ label: '+θ̄', stroke: COLORS.bound, width: 1 }, { label: '−θ̄', stroke: COLORS.bound, width: 1 });
+    // The patient's safe range, dashed in the joint's colour as on the set-up preview.
+    const range = p?.limits?.range_deg[name];
+    if (range) series.push({ label: `safe max ${name}`, stroke: COLORS[name], dash: [6, 6], width: 1 }, { label: `safe min ${name}`, stroke: COLORS[name], dash: [6, 6], width: 1 });
     const u = plot(el, { title: `${name}: θ and θd`, yLabel: '°', series, height: 200, minSpan: 2, compact: true,
       bands: errBounds ? undefined : [{ series: [3, 4], fill: COLORS.band }] });
     track.push(u); plots.push(u);
     u.j = j;
+    u.range = range;
   }
   for (const [j, name] of JOINTS.entries()) {
     const el = h('div.plot', { dataset: { plot: `error-${name}` } });
@@ -162,6 +166,7 @@ export async function render(main, { parts, app }) {
     for (const u of track) {
       const d = [x, c[ch('theta_deg', u.j)], c[ch('theta_d_deg', u.j)]];
       if (!errBounds) { const b = s.bounds.theta_max_deg[JOINTS[u.j]]; d.push(constant(x, b), constant(x, -b)); }
+      if (u.range) d.push(constant(x, u.range[1]), constant(x, u.range[0]));
       u.setData(d);
     }
     for (const u of err) {
@@ -213,7 +218,7 @@ export async function render(main, { parts, app }) {
 function key() {
   const swatch = (c, cls = '') => { const el = h(`span.swatch${cls}`); el.style.backgroundColor = c; return el; };
   return h('p.plot-key#plot-key', JOINTS.map((j) => [swatch(COLORS[j]), `${j} `]),
-    h('br'), 'solid θ (or e), dashed θd, ', swatch(COLORS.bound, '.thin'), ' ±θ̄ with its band');
+    h('br'), 'solid θ (or e), dashed θd, ', swatch(COLORS.bound, '.thin'), ' ±θ̄ with its band, thin dashes in the joint\'s colour: the patient\'s safe range');
 }
 
 // The serial link's counters (GET /device, refreshed every 3 s); nothing for the simulated robot.
