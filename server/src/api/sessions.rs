@@ -13,7 +13,6 @@ use crate::rt::control::{Motion, Run, Sample};
 use crate::rt::supervisor::SupervisorLimits;
 use crate::session::exercise::{ExerciseSpec, PlannedExercise};
 use crate::session::plan;
-use crate::store::samples::decode;
 use crate::store::sessions::{Filter, NewSession as StoredSession, Session, SessionNotes};
 use axum::Json;
 use axum::body::Body;
@@ -800,24 +799,26 @@ pub async fn samples_csv(
             if seq < 0 {
                 return Some((Ok::<_, std::io::Error>(comment + &csv_header()), Some(0)));
             }
-            match store.chunks(id, seq, 10).await {
-                Ok(chunks) if chunks.is_empty() => None,
-                Ok(chunks) => {
-                    let mut out = String::new();
-                    for c in &chunks {
-                        for s in decode(c.k0 as u64, &c.data) {
-                            let _ = write!(out, "{},{}", s.k, s.t_s);
-                            for col in s.columns() {
-                                for x in col {
-                                    let _ = write!(out, ",{x}");
-                                }
+            let rows = async {
+                let chunks = store.chunks(id, seq, 10).await?;
+                let mut out = String::new();
+                for c in &chunks {
+                    for s in c.samples()? {
+                        let _ = write!(out, "{},{}", s.k, s.t_s);
+                        for col in s.columns() {
+                            for x in col {
+                                let _ = write!(out, ",{x}");
                             }
-                            out.push('\n');
                         }
+                        out.push('\n');
                     }
-                    let last = chunks.last().map_or(seq, |c| c.seq);
-                    Some((Ok(out), Some(last + 1)))
                 }
+                Ok::<_, crate::store::Error>((out, chunks.last().map(|c| c.seq)))
+            };
+            match rows.await {
+                Ok((_, None)) => None,
+                Ok((out, Some(last))) => Some((Ok(out), Some(last + 1))),
+                // The client sees a cut-off download, not a complete-looking file.
                 Err(e) => Some((Err(std::io::Error::other(e.to_string())), None)),
             }
         }
@@ -891,7 +892,7 @@ pub async fn samples_decimated(
         let Some(last) = chunks.last() else { break };
         seq = last.seq + 1;
         for c in &chunks {
-            for s in decode(c.k0 as u64, &c.data) {
+            for s in c.samples()? {
                 d.push(s.t_s, s.columns().into_iter().flatten().copied());
                 samples += 1;
             }

@@ -118,6 +118,32 @@ impl Sample {
         "d_hat_deg_s2",
     ];
 
+    /// The sample of period `k` whose channel `c` is `channel(c)`: channel 0 is t, channel
+    /// 1 + 3·i + j is joint j of column i of [`Sample::COLUMNS`] (the stored order).
+    pub fn from_channels(k: u64, channel: impl Fn(usize) -> f64) -> Sample {
+        let col = |i: usize| std::array::from_fn(|j| channel(1 + 3 * i + j));
+        Sample {
+            k,
+            t_s: channel(0),
+            theta_d_deg: col(0),
+            theta_deg: col(1),
+            omega_deg_s: col(2),
+            e1_deg: col(3),
+            e2_deg_s: col(4),
+            u_bar: col(5),
+            d_hat_deg_s2: col(6),
+        }
+    }
+
+    /// Channel `c` in the order of [`Sample::from_channels`].
+    pub fn channel(&self, c: usize) -> f64 {
+        if c == 0 {
+            self.t_s
+        } else {
+            self.columns()[(c - 1) / 3][(c - 1) % 3]
+        }
+    }
+
     /// The per-joint columns in their stored and exported order (see [`Sample::COLUMNS`]).
     pub fn columns(&self) -> [&PerJoint<f64>; 7] {
         [
@@ -412,6 +438,94 @@ pub struct ControlHandle {
     pub thread: std::thread::JoinHandle<()>,
     /// What the thread is doing.
     pub status: Arc<LiveStatus>,
+}
+
+/// Run `run` on `device` to its end on the virtual clock, off the server (benchmarks, tools
+/// and tests): wait until the wrist is at rest, start, and keep every sample. Returns the
+/// samples and how the run ended, or why it did not start.
+pub fn record(
+    device: Box<dyn Device>,
+    run: Box<Run>,
+    idle_limits: SupervisorLimits,
+) -> Result<(Vec<Sample>, End), String> {
+    let mut h = spawn(device, Clock::Virtual, idle_limits, TimingLimits::default())
+        .map_err(|e| format!("cannot start the control thread: {e}"))?;
+    let t0 = std::time::Instant::now();
+    let waited = |what: &str| {
+        if t0.elapsed() > std::time::Duration::from_secs(600) {
+            Err(format!("{what} within 600 s"))
+        } else {
+            std::thread::yield_now();
+            Ok(())
+        }
+    };
+    while !h.status.snapshot().at_rest() {
+        waited("the wrist did not come to rest")?;
+    }
+    if h.commands.push(ToControl::Start(run)).is_err() {
+        return Err("the command ring is full".into());
+    }
+    let mut samples = Vec::new();
+    let result = loop {
+        while let Ok(s) = h.samples.pop() {
+            samples.push(s);
+        }
+        match h.events.pop() {
+            Ok(Event::Refused { reason, .. }) => break Err(format!("refused: {reason}")),
+            Ok(Event::Done { end, .. }) => {
+                while let Ok(s) = h.samples.pop() {
+                    samples.push(s);
+                }
+                break Ok((samples, end));
+            }
+            Ok(_) => {}
+            Err(_) => waited("the run did not end")?,
+        }
+    };
+    let _ = h.commands.push(ToControl::Shutdown);
+    let _ = h.thread.join();
+    result
+}
+
+/// [`record`] of a simulated robot (the nominal plant, sensor noise from `seed`) following
+/// `trajectory` for `seconds` under `controller`'s tuned defaults and the paper's bounds.
+pub fn record_simulated(
+    controller: carpal_control::controllers::ControllerKind,
+    trajectory: Trajectory,
+    seconds: f64,
+    seed: u64,
+) -> Result<Vec<Sample>, String> {
+    use carpal_control::plant::PlantParams;
+    use carpal_control::sim::SimConfig;
+    let plant = PlantParams::nominal();
+    let sim = SimConfig::new(
+        plant,
+        trajectory.clone(),
+        seconds,
+        seed,
+        carpal_control::Bounds::PAPER,
+    );
+    let disturbance = trajectory.default_disturbance();
+    let run = Box::new(Run {
+        id: 1,
+        controller: carpal_control::controllers::Gains::default_for(controller)
+            .build(sim.loop_setup()),
+        motion: Motion::Trajectory(trajectory),
+        periods: (seconds * 1000.0).round() as u64,
+        limits: SupervisorLimits::symmetric([80.0; 3], [400.0; 3]),
+        disturbance,
+        task: PatientTask::Exercise,
+    });
+    let device = crate::device::sim::SimDevice::new(plant, seed, disturbance);
+    let (samples, end) = record(
+        Box::new(device),
+        run,
+        SupervisorLimits::symmetric([80.0; 3], [400.0; 3]),
+    )?;
+    match end {
+        End::Completed => Ok(samples),
+        e => Err(format!("the run ended {e:?}")),
+    }
 }
 
 /// Capacity of the sample ring: 2 s at 1 kHz.

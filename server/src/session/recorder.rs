@@ -10,7 +10,7 @@ use crate::model::{ByJoint, Status};
 use crate::rt::control::{End, Event, Motion, Run, Sample, ToControl};
 use crate::rt::supervisor::Fault;
 use crate::store::Store;
-use crate::store::samples::{CHUNK, decode};
+use crate::store::samples::CHUNK;
 use axum::extract::ws::Utf8Bytes;
 use carpal_control::metrics::{JointTrace, MetricsConfig, joint_metrics};
 use carpal_control::{JOINTS, Joint, PerJoint};
@@ -327,7 +327,7 @@ pub async fn session_summary(
             let Some(last) = chunks.last() else { break };
             seq = last.seq + 1;
             for c in &chunks {
-                for s in decode(c.k0 as u64, &c.data) {
+                for s in c.samples()? {
                     for (col, x) in cols.iter_mut().zip([
                         s.e1_deg[j],
                         s.e2_deg_s[j],

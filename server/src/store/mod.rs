@@ -4,6 +4,7 @@
 
 pub mod audit;
 pub mod audit_queue;
+pub mod compact;
 pub mod lock;
 pub mod patients;
 pub mod samples;
@@ -126,12 +127,30 @@ impl Store {
             .run(&pool)
             .await
             .map_err(|e| format!("cannot migrate the database {}: {e}", path.display()))?;
-        Ok(Store {
+        let store = Store {
             pool,
             _lock: lock,
             file,
             min_free: space::DEFAULT_MIN_FREE_MIB << 20,
-        })
+        };
+        // Chunks written before the compact encoding (migration 0009).
+        let converted = store
+            .convert_chunks(|done, total| {
+                if done % 1024 < samples::CONVERT_BATCH || done == total {
+                    tracing::info!(
+                        "converting sample chunks to the compact encoding: {done} of {total}"
+                    );
+                }
+            })
+            .await
+            .map_err(|e| format!("cannot convert the samples of {}: {e}", path.display()))?;
+        if converted > 0 {
+            tracing::info!(
+                "{converted} sample chunks converted; the file shrinks only after `VACUUM` \
+                 (see docs/storage.md)"
+            );
+        }
+        Ok(store)
     }
 
     /// Keep `mib` MiB free beyond what a session needs (`--min-free-mib`).
