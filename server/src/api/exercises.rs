@@ -163,11 +163,7 @@ pub struct ProgramInput {
 }
 
 async fn program_of(state: &AppState, id: i64) -> ApiResult<Program> {
-    let patient = state
-        .store
-        .patient(id)
-        .await?
-        .ok_or_else(|| ApiError::NotFound(format!("no patient {id}")))?;
+    let patient = super::patients::find(state, id).await?;
     let (stored, updated_at) = state
         .store
         .program(id)
@@ -219,11 +215,7 @@ pub async fn put_program(
     Id(id): Id,
     ApiJson(body): ApiJson<ProgramInput>,
 ) -> ApiResult<Json<Program>> {
-    let patient = state
-        .store
-        .patient(id)
-        .await?
-        .ok_or_else(|| ApiError::NotFound(format!("no patient {id}")))?;
+    let patient = super::patients::find(&state, id).await?;
     let stored = if body.exercises.is_empty() {
         None
     } else {

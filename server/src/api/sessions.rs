@@ -227,9 +227,13 @@ async fn store_session(
     state: &AppState,
     patient_id: i64,
     c: Checked,
-    scheduled_for: String,
+    scheduled_for: Option<&str>,
     by: i64,
 ) -> ApiResult<Session> {
+    let scheduled_for = match scheduled_for {
+        Some(s) => schedule_time(s)?,
+        None => crate::store::now(),
+    };
     let mut s = state
         .store
         .create_session(&StoredSession {
@@ -267,11 +271,14 @@ pub async fn create(
         body.params.as_ref(),
         body.bounds,
     )?;
-    let scheduled_for = match &body.scheduled_for {
-        Some(s) => schedule_time(s)?,
-        None => crate::store::now(),
-    };
-    let s = store_session(&state, patient.id, checked, scheduled_for, me.user.id).await?;
+    let s = store_session(
+        &state,
+        patient.id,
+        checked,
+        body.scheduled_for.as_deref(),
+        me.user.id,
+    )
+    .await?;
     Ok((StatusCode::CREATED, Json(s)))
 }
 
@@ -302,11 +309,7 @@ pub async fn repeat(
             "record {id} is an assessment: start a new one with POST /assessments"
         )));
     }
-    let patient = state
-        .store
-        .patient(old.patient_id)
-        .await?
-        .ok_or_else(|| ApiError::NotFound(format!("no patient {}", old.patient_id)))?;
+    let patient = super::patients::find(&state, old.patient_id).await?;
     let specs: Option<Vec<ExerciseSpec>> = match &old.exercises {
         Some(v) => {
             let planned: Vec<PlannedExercise> = serde_json::from_value(v.clone())
@@ -331,11 +334,14 @@ pub async fn repeat(
         )),
         e => e,
     })?;
-    let scheduled_for = match &body.scheduled_for {
-        Some(s) => schedule_time(s)?,
-        None => crate::store::now(),
-    };
-    let s = store_session(&state, patient.id, checked, scheduled_for, me.user.id).await?;
+    let s = store_session(
+        &state,
+        patient.id,
+        checked,
+        body.scheduled_for.as_deref(),
+        me.user.id,
+    )
+    .await?;
     Ok((StatusCode::CREATED, Json(s)))
 }
 
