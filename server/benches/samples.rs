@@ -8,7 +8,7 @@ use carpal_control::controllers::ControllerKind;
 use carpal_control::trajectory::Trajectory;
 use carpal_server::rt::control::{Sample, record_simulated};
 use carpal_server::session::decimate::Decimator;
-use carpal_server::store::samples::{CHUNK, FIELDS};
+use carpal_server::store::samples::{CHUNK, FIELDS, Packed};
 use carpal_server::store::{Store, compact};
 use criterion::{Criterion, criterion_group, criterion_main};
 use std::hint::black_box;
@@ -31,7 +31,10 @@ fn per_second(samples: &[Sample]) -> f64 {
 async fn stored(store: &Store, dir: &std::path::Path, samples: &[Sample]) -> (i64, f64) {
     let id = store.bench_session().await.expect("a session row");
     for (seq, c) in samples.chunks(CHUNK).enumerate() {
-        store.insert_chunk(id, seq as i64, c).await.expect("stored");
+        store
+            .insert_chunk(id, seq as i64, &Packed::new(c))
+            .await
+            .expect("stored");
     }
     store.checkpoint().await.expect("checkpoint");
     let size = std::fs::metadata(dir.join("bench.db")).map_or(0, |m| m.len());

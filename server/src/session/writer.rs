@@ -16,6 +16,7 @@
 use super::Robot;
 use crate::model::{LoopTiming, Status};
 use crate::rt::control::Sample;
+use crate::store::samples::Packed;
 use crate::store::sessions::Finish;
 use crate::store::{self, Store};
 use carpal_control::metrics::MetricsConfig;
@@ -228,15 +229,20 @@ async fn run(
     while let Some(job) = rx.recv().await {
         match job {
             Job::Chunk { seq, samples } => {
+                // Encoded once, however many tries the database needs, and not on the async
+                // threads (a few ms of zstd).
+                let packed = tokio::task::spawn_blocking(move || Packed::new(&samples))
+                    .await
+                    .expect("encoding a chunk does not panic");
                 retry(&health, id, "samples", || async {
-                    match store.insert_chunk(id, seq, &samples).await {
+                    match store.insert_chunk(id, seq, &packed).await {
                         // Stored by an earlier try whose answer was lost.
                         Err(e) if store::is_unique_violation(&e) => Ok(()),
                         r => r,
                     }
                 })
                 .await;
-                stored += samples.len() as i64;
+                stored += packed.samples();
                 pending.fetch_sub(1, Ordering::AcqRel);
                 health.pending_chunks.fetch_sub(1, Ordering::AcqRel);
                 health.succeeded();

@@ -78,6 +78,30 @@ impl Chunk {
     }
 }
 
+/// Samples encoded for storage ([`compact::encode`], a few ms at zstd level 19): encoded once,
+/// off the async threads, and stored as often as a retry needs.
+pub struct Packed {
+    k0: i64,
+    n: i64,
+    data: Vec<u8>,
+}
+
+impl Packed {
+    /// Encode consecutive samples.
+    pub fn new(samples: &[Sample]) -> Packed {
+        Packed {
+            k0: samples.first().map_or(0, |s| s.k as i64),
+            n: samples.len() as i64,
+            data: compact::encode(samples),
+        }
+    }
+
+    /// Samples in it.
+    pub fn samples(&self) -> i64 {
+        self.n
+    }
+}
+
 /// Format 1 chunks converted per transaction at start-up.
 pub const CONVERT_BATCH: i64 = 64;
 
@@ -87,19 +111,18 @@ impl Store {
         &self,
         session_id: i64,
         seq: i64,
-        samples: &[Sample],
+        chunk: &Packed,
     ) -> Result<(), Error> {
-        let k0 = samples.first().map_or(0, |s| s.k as i64);
         sqlx::query(
             "INSERT INTO sample_chunks (session_id, seq, k0, n, format, data) \
              VALUES (?, ?, ?, ?, ?, ?)",
         )
         .bind(session_id)
         .bind(seq)
-        .bind(k0)
-        .bind(samples.len() as i64)
+        .bind(chunk.k0)
+        .bind(chunk.n)
         .bind(compact::FORMAT)
-        .bind(compact::encode(samples))
+        .bind(&chunk.data)
         .execute(self.pool())
         .await?;
         Ok(())
