@@ -658,11 +658,15 @@ pub async fn stop(
 /// Stop the running record `id` (a session or an assessment; `target` names it in the audit
 /// log) and wait until its record is complete.
 pub async fn stop_running(state: &AppState, user: i64, id: i64, target: &str) -> ApiResult<()> {
-    state
-        .robot
-        .stop(id)
-        .await
-        .map_err(|_| ApiError::Unavailable("the control thread did not answer".into()))?;
+    state.robot.stop(id).await.map_err(|e| match e {
+        crate::session::StopError::OtherRunning(other) => ApiError::Conflict(format!(
+            "{target} is not on the robot yet (record {other} is running, and its start will \
+             be refused); stop record {other}, or E-STOP"
+        )),
+        crate::session::StopError::Unavailable => {
+            ApiError::Unavailable("the control thread did not answer".into())
+        }
+    })?;
     state
         .store
         .audit(Some(user), "stop", Some(target), None)

@@ -413,7 +413,7 @@ impl LiveStatus {
         self.estop_acked.load(Ordering::Acquire)
     }
 
-    fn set_state(&self, s: ThreadState, session_id: i64) {
+    pub(crate) fn set_state(&self, s: ThreadState, session_id: i64) {
         self.session_id.store(session_id, Ordering::Release);
         let code = match s {
             ThreadState::Idle => 0,

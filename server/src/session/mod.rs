@@ -57,6 +57,16 @@ pub struct Robot {
 #[derive(Debug)]
 pub struct Unavailable;
 
+/// Why a stop did not complete.
+#[derive(Debug, PartialEq)]
+pub enum StopError {
+    /// Another record is on the robot (this one's start is still in flight, and the thread will
+    /// refuse it): nothing was sent, so the stop ends nothing else.
+    OtherRunning(i64),
+    /// The thread did not take the stop, or the record was not complete within 10 s.
+    Unavailable,
+}
+
 impl Robot {
     /// Wrap a spawned control thread; returns the robot and the ends the recorder drains.
     pub fn new(
@@ -213,7 +223,7 @@ impl Robot {
     }
 
     /// [`Robot::stop`], with the reason the session's record gives (a user's stop has none).
-    pub async fn stop_because(&self, id: i64, reason: &str) -> Result<(), Unavailable> {
+    pub async fn stop_because(&self, id: i64, reason: &str) -> Result<(), StopError> {
         self.stop_reasons
             .lock()
             .unwrap_or_else(|p| p.into_inner())
@@ -230,9 +240,17 @@ impl Robot {
     }
 
     /// Stop the running session `id` and wait (up to 10 s) until its record is complete.
-    pub async fn stop(&self, id: i64) -> Result<(), Unavailable> {
+    pub async fn stop(&self, id: i64) -> Result<(), StopError> {
+        // The thread's stop ends whatever runs: it is sent only for this record, or when
+        // nothing runs (a record whose run has ended is still being completed).
+        if let Some(other) = self.status().session_id
+            && other != id
+        {
+            return Err(StopError::OtherRunning(other));
+        }
         let mut done = self.finished.subscribe();
-        self.send(ToControl::Stop)?;
+        self.send(ToControl::Stop)
+            .map_err(|_| StopError::Unavailable)?;
         let wait = async {
             loop {
                 match done.recv().await {
@@ -244,7 +262,7 @@ impl Robot {
         };
         tokio::time::timeout(Duration::from_secs(10), wait)
             .await
-            .map_err(|_| Unavailable)
+            .map_err(|_| StopError::Unavailable)
     }
 
     /// Shut the control thread down (robot to its safe state first) and join it.
@@ -292,6 +310,19 @@ mod tests {
             status: Arc::new(LiveStatus::default()),
         };
         (Robot::new(h, "sim", "virtual").0, from_robot)
+    }
+
+    /// A stop names its record: with record 9 on the robot, a stop of record 10 (claimed, its
+    /// start still in flight) sends nothing and so cannot end 9; a stop of 9 is sent.
+    #[tokio::test(start_paused = true)]
+    async fn a_stop_never_ends_another_record_than_its_own() {
+        let (robot, mut thread) = silent_robot();
+        robot.status.set_state(ThreadState::Running, 9);
+        assert_eq!(robot.stop(10).await, Err(StopError::OtherRunning(9)));
+        assert!(thread.pop().is_err(), "nothing sent to the thread");
+        // The silent thread never completes 9: the wait ends after 10 s (paused time).
+        assert_eq!(robot.stop(9).await, Err(StopError::Unavailable));
+        assert!(matches!(thread.pop(), Ok(ToControl::Stop)));
     }
 
     /// Issue 11: the e-stop went through the command ring, behind its lock (held by any other
