@@ -1,5 +1,6 @@
-//! `spawn_app()`: the real `carpal serve` process on port 0, a fresh SQLite file, the simulated
-//! robot on the virtual clock; and small HTTP and WebSocket helpers to talk to it.
+//! `spawn_app()`: the real `carpal serve` process on port 0, a fresh SQLite file (or, with
+//! `CARPAL_TEST_POSTGRES` set, a fresh PostgreSQL database), the simulated robot on the virtual
+//! clock; and small HTTP and WebSocket helpers to talk to it.
 
 use serde_json::{Value, json};
 use std::io::{BufRead, BufReader};
@@ -87,6 +88,108 @@ pub fn spawn_app() -> App {
     app
 }
 
+/// The PostgreSQL server the suite runs on instead of SQLite files, if any: the URL of a
+/// database on it that the suite may create others from (`CARPAL_TEST_POSTGRES`; .ci/run sets
+/// it to a throwaway cluster of tests/postgres/cluster.sh for its second e2e run).
+pub fn postgres() -> Option<String> {
+    std::env::var("CARPAL_TEST_POSTGRES")
+        .ok()
+        .filter(|s| !s.is_empty())
+}
+
+/// Whether a test about SQLite's own file (its lock file, its free space, its name, another
+/// process's write lock on it) has nothing to check on this run: the suite runs on PostgreSQL.
+/// It says so on stderr; the SQLite run checks it.
+pub fn sqlite_only(test: &str) -> bool {
+    let pg = postgres().is_some();
+    if pg {
+        eprintln!("{test}: about SQLite's file, checked on the SQLite run");
+    }
+    pg
+}
+
+/// `url` with its database name replaced by `name`.
+fn with_database(url: &str, name: &str) -> String {
+    let (head, query) = url
+        .split_once('?')
+        .map_or((url, None), |(h, q)| (h, Some(q)));
+    let authority_end = head.find("://").map_or(0, |i| {
+        i + 3 + head[i + 3..].find('/').unwrap_or(head.len() - i - 3)
+    });
+    let mut out = format!("{}/{name}", &head[..authority_end]);
+    if let Some(q) = query {
+        out = format!("{out}?{q}");
+    }
+    out
+}
+
+/// What `--db` is for the database at `db`: the file itself, or on PostgreSQL
+/// ([`postgres`]) a database of its own named from the file's path, created on first use, so a
+/// test that starts a server on `db` again finds the data it left there.
+pub fn db_arg(db: &Path) -> std::ffi::OsString {
+    let Some(admin) = postgres() else {
+        return db.as_os_str().to_owned();
+    };
+    use std::hash::{Hash, Hasher};
+    let mut h = std::collections::hash_map::DefaultHasher::new();
+    db.hash(&mut h);
+    let name = format!("carpal_e2e_{:016x}", h.finish());
+    let url = with_database(&admin, &name);
+    tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()
+        .expect("runtime")
+        .block_on(async {
+            use sqlx::Connection;
+            let mut c = sqlx::PgConnection::connect(&admin)
+                .await
+                .expect("the test PostgreSQL server (CARPAL_TEST_POSTGRES) answers");
+            let exists: Option<i32> =
+                sqlx::query_scalar("SELECT 1 FROM pg_database WHERE datname = $1")
+                    .bind(&name)
+                    .fetch_optional(&mut c)
+                    .await
+                    .expect("pg_database");
+            if exists.is_none() {
+                sqlx::raw_sql(&format!("CREATE DATABASE {name}"))
+                    .execute(&mut c)
+                    .await
+                    .expect("CREATE DATABASE");
+            }
+            c.close().await.ok();
+        });
+    url.into()
+}
+
+/// Run `sqlite` (on SQLite) or `postgres` (on PostgreSQL) on the database at `db`, with
+/// `id` bound as `$1`, while no server holds it; the rows it changed.
+pub fn execute_on(db: &Path, sqlite: &str, postgres: &str, id: i64) -> u64 {
+    let arg = db_arg(db).to_string_lossy().into_owned();
+    let pg = self::postgres().is_some();
+    let url = if pg {
+        arg
+    } else {
+        format!("sqlite://{}", db.display())
+    };
+    tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()
+        .expect("runtime")
+        .block_on(async {
+            use sqlx::Connection;
+            sqlx::any::install_default_drivers();
+            let mut c = sqlx::AnyConnection::connect(&url).await.expect("connect");
+            let n = sqlx::query(if pg { postgres } else { sqlite })
+                .bind(id)
+                .execute(&mut c)
+                .await
+                .expect("execute")
+                .rows_affected();
+            c.close().await.ok();
+            n
+        })
+}
+
 /// A server on `db` (which may hold an earlier server's data), with `extra` arguments.
 pub fn spawn_on(db: &Path, extra: &[&str]) -> App {
     spawn_with_clock(db, "virtual", extra)
@@ -96,7 +199,7 @@ pub fn spawn_on(db: &Path, extra: &[&str]) -> App {
 pub fn spawn_with_clock(db: &Path, clock: &str, extra: &[&str]) -> App {
     let mut child = Command::new(env!("CARGO_BIN_EXE_carpal"))
         .args(["serve", "--bind", "127.0.0.1:0", "--clock", clock, "--db"])
-        .arg(db)
+        .arg(db_arg(db))
         .args(extra)
         .env("CARPAL_ADMIN_PASSWORD", ADMIN_PASSWORD)
         // Tests log in often from one address; tests/e2e/login_flood.rs sets the default (5)
@@ -454,12 +557,14 @@ impl App {
     }
 }
 
-/// Another process's write transaction on the database (`BEGIN IMMEDIATE`), held until released
-/// or dropped: the server can still read (WAL), but every write waits out its busy timeout and
-/// fails.
+/// Another process's write transaction on the database, held until released or dropped: the
+/// server can still read, but every write waits out its lock timeout (5 s, SQLite's busy
+/// timeout or PostgreSQL's `lock_timeout`) and fails. On SQLite `BEGIN IMMEDIATE` (reads go on
+/// under WAL); on PostgreSQL every table locked `IN EXCLUSIVE MODE` (which lets plain reads
+/// through).
 pub struct WriteLock {
     rt: tokio::runtime::Runtime,
-    conn: Option<sqlx::SqliteConnection>,
+    conn: Option<sqlx::AnyConnection>,
 }
 
 impl WriteLock {
@@ -470,12 +575,22 @@ impl WriteLock {
             .enable_all()
             .build()
             .expect("runtime");
+        let url = match postgres() {
+            Some(_) => db_arg(db).to_string_lossy().into_owned(),
+            None => format!("sqlite://{}", db.display()),
+        };
         let conn = rt.block_on(async {
-            let opts = sqlx::sqlite::SqliteConnectOptions::new().filename(db);
-            let mut c = sqlx::SqliteConnection::connect_with(&opts)
+            sqlx::any::install_default_drivers();
+            let mut c = sqlx::AnyConnection::connect(&url)
                 .await
                 .expect("second connection");
-            sqlx::raw_sql("BEGIN IMMEDIATE")
+            let lock = if postgres().is_some() {
+                "BEGIN; LOCK TABLE users, tokens, patients, range_history, sessions, \
+                 sample_chunks, audit IN EXCLUSIVE MODE"
+            } else {
+                "BEGIN IMMEDIATE"
+            };
+            sqlx::raw_sql(lock)
                 .execute(&mut c)
                 .await
                 .expect("write lock");

@@ -117,21 +117,14 @@ fn a_stored_session_beyond_its_own_state_bounds_does_not_start() {
     // As a server before this check would have stored it: θ̄ FE = 5 deg under group1.
     assert!(app.signal_and_wait(libc::SIGTERM));
     let db = app.db.clone();
-    tokio::runtime::Runtime::new().unwrap().block_on(async {
-        use sqlx::Connection;
-        let opts = sqlx::sqlite::SqliteConnectOptions::new().filename(&db);
-        let mut c = sqlx::SqliteConnection::connect_with(&opts).await.unwrap();
-        let n = sqlx::query(
-            "UPDATE sessions SET bounds = json_set(bounds, '$.theta_max_deg.FE', 5.0) WHERE id = ?",
-        )
-        .bind(id)
-        .execute(&mut c)
-        .await
-        .unwrap()
-        .rows_affected();
-        assert_eq!(n, 1);
-        c.close().await.unwrap();
-    });
+    let n = crate::app::execute_on(
+        &db,
+        "UPDATE sessions SET bounds = json_set(bounds, '$.theta_max_deg.FE', 5.0) WHERE id = $1",
+        "UPDATE sessions SET bounds = \
+         jsonb_set(bounds::jsonb, '{theta_max_deg,FE}', '5.0')::text WHERE id = $1",
+        id,
+    );
+    assert_eq!(n, 1);
     let app2 = crate::app::spawn_on(&db, &[]);
     let admin = app2.admin();
     let scheduled = app2

@@ -265,12 +265,15 @@ fn every_change_to_a_range_is_in_its_history_with_the_old_and_new_values() {
 /// it in the history, and the session still starts.
 #[test]
 fn the_range_migration_converts_the_records_of_the_previous_schema() {
+    if crate::app::sqlite_only("the_range_migration_converts_the_records_of_the_previous_schema") {
+        return;
+    }
     let dir = tempfile::tempdir().unwrap();
     let db = dir.path().join("old.db");
     tokio::runtime::Runtime::new().unwrap().block_on(async {
         use sqlx::Connection;
         let old = tempfile::tempdir().unwrap();
-        let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../migrations");
+        let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../migrations/sqlite");
         for f in ["0001_init.sql", "0002_user_removal.sql"] {
             std::fs::copy(root.join(f), old.path().join(f)).unwrap();
         }

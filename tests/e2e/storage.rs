@@ -1,7 +1,7 @@
 //! Storage: one server per database file, sessions whose state changes are conditional, and a
 //! storage failure that is a fault like any other (DESIGN §7, issue 11 defects 1 and 5).
 
-use crate::app::{ADMIN_PASSWORD, WriteLock, spawn_app};
+use crate::app::{ADMIN_PASSWORD, WriteLock, db_arg, postgres, spawn_app, sqlite_only};
 use serde_json::Value;
 use std::path::Path;
 use std::process::{Command, Stdio};
@@ -19,7 +19,7 @@ fn serve_refused(db: &Path) -> String {
             "virtual",
             "--db",
         ])
-        .arg(db)
+        .arg(db_arg(db))
         .env("CARPAL_ADMIN_PASSWORD", ADMIN_PASSWORD)
         .env("RUST_LOG", "warn")
         .stdout(Stdio::piped())
@@ -59,7 +59,12 @@ fn a_second_server_on_one_database_is_refused_and_the_first_session_runs_on() {
     let lines: Vec<&str> = err.lines().collect();
     assert_eq!(lines.len(), 1, "one line: {err}");
     assert!(lines[0].starts_with("error: "), "{err}");
-    assert!(lines[0].contains("carpal.db.lock"), "names the lock: {err}");
+    let lock = if postgres().is_some() {
+        "advisory lock"
+    } else {
+        "carpal.db.lock"
+    };
+    assert!(lines[0].contains(lock), "names the lock: {err}");
     assert!(lines[0].contains("another carpal server"), "{err}");
 
     // The first server's session was not touched: still running, and ends as it should.
@@ -104,7 +109,8 @@ fn a_storage_failure_faults_the_session_and_counts_every_lost_sample() {
     assert_eq!(s["reason"], "storage failed", "{s}");
     assert!(s["ended_at"].is_null(), "the record has not ended yet: {s}");
     assert!(
-        d["storage"]["error"].as_str().unwrap().contains("locked"),
+        // SQLite: "database is locked"; PostgreSQL: "canceling statement due to lock timeout".
+        d["storage"]["error"].as_str().unwrap().contains("lock"),
         "{d}"
     );
     let why = app
@@ -147,6 +153,9 @@ fn a_storage_failure_faults_the_session_and_counts_every_lost_sample() {
 
 #[test]
 fn a_start_is_refused_when_the_disk_has_too_little_space_for_the_session() {
+    if sqlite_only("a_start_is_refused_when_the_disk_has_too_little_space_for_the_session") {
+        return;
+    }
     let dir = tempfile::tempdir().expect("dir");
     // No file system has 100 TiB free: every start is refused.
     let app = crate::app::spawn_on(&dir.path().join("c.db"), &["--min-free-mib", "100000000"]);
@@ -166,6 +175,9 @@ fn a_start_is_refused_when_the_disk_has_too_little_space_for_the_session() {
 
 #[test]
 fn db_is_taken_as_a_file_name() {
+    if sqlite_only("db_is_taken_as_a_file_name") {
+        return;
+    }
     let dir = tempfile::tempdir().expect("dir");
     let app = crate::app::spawn_on(&dir.path().join("sp ace%20.db"), &[]);
     app.admin();

@@ -1241,3 +1241,58 @@ fn unknown_or_bad_query_parameters_are_refused() {
     }
     assert_eq!(snapshot(&app, &admin), before);
 }
+
+#[test]
+fn text_with_a_nul_character_is_refused_on_either_backend() {
+    // PostgreSQL's text cannot hold U+0000: before this check it was a 500 there.
+    let (app, admin, _patient) = setup();
+    let before = snapshot(&app, &admin);
+    let json = "application/json";
+    let cases: &[(&str, &str, &str)] = &[
+        ("/patients", r#"{"code": "P-0\u0000", "notes": ""}"#, "code"),
+        (
+            "/patients",
+            r#"{"code": "P-009", "notes": "a\u0000b"}"#,
+            "notes",
+        ),
+        (
+            "/users",
+            r#"{"username": "n\u0000", "password": "long-enough-1", "role": "therapist"}"#,
+            "username",
+        ),
+    ];
+    for (path, body, field) in cases {
+        let r = app.send_raw("POST", path, Some(&admin), json, body.as_bytes().to_vec());
+        let d = r.problem(422);
+        names(&d, &["NUL"]);
+        assert_eq!(r.json()["field"], *field, "{}", r.text);
+    }
+    // A backslash before "u0000" is text, not a NUL: accepted.
+    let ok = app.send_raw(
+        "POST",
+        "/patients",
+        Some(&admin),
+        json,
+        br#"{"code": "P-010", "notes": "\\u0000"}"#.to_vec(),
+    );
+    assert_eq!(ok.expect(201)["notes"], "\\u0000");
+    let r = app.send_raw(
+        "POST",
+        "/auth/login",
+        None,
+        json,
+        br#"{"username": "ad\u0000min", "password": "x"}"#.to_vec(),
+    );
+    r.problem(422);
+    let d = app.get("/patients?q=%00", Some(&admin)).problem(400);
+    names(&d, &["NUL"]);
+    app.send_raw(
+        "DELETE",
+        &format!("/patients/{}", ok.json()["id"]),
+        Some(&admin),
+        json,
+        Vec::new(),
+    )
+    .expect(204);
+    assert_eq!(snapshot(&app, &admin), before);
+}

@@ -12,6 +12,8 @@
 #   ST_SEED      schemathesis seed (default 1; any number explores other cases)
 #   ST_ROLES     the roles to run (default "admin therapist scheduler researcher")
 #   CARPAL_BIN   the server binary (default: cargo build, target/debug/carpal)
+#   CARPAL_TEST_POSTGRES  a PostgreSQL URL (tests/postgres/cluster.sh): each server gets a
+#                fresh database there (created with psql) instead of a SQLite file
 set -euo pipefail
 cd "$(dirname "$0")/../.."
 ROOT=$PWD
@@ -57,11 +59,19 @@ PY
 }
 
 ADMIN_PW=schemathesis-admin-1
-# Start `carpal serve` on a fresh database in $dir; sets BASE and SERVER_PID.
+# Start `carpal serve` on a fresh database in $dir (or on PostgreSQL); sets BASE and SERVER_PID.
 start_server() {
+    local db=$dir/carpal.db
+    if [ -n "${CARPAL_TEST_POSTGRES:-}" ]; then
+        local name
+        name=st_$(basename "$dir")_$$_$RANDOM
+        psql -q -X -v ON_ERROR_STOP=1 "$CARPAL_TEST_POSTGRES" -c "CREATE DATABASE $name"
+        # The same URL with its database replaced: scheme://authority/NAME?query.
+        db=$(python3 -c 'import sys, urllib.parse as u; p = u.urlsplit(sys.argv[1]); print(u.urlunsplit(p._replace(path="/" + sys.argv[2])))' "$CARPAL_TEST_POSTGRES" "$name")
+    fi
     # The login limit is raised: the run logs in again after every 401 it causes.
     CARPAL_ADMIN_PASSWORD=$ADMIN_PW CARPAL_LOGINS_PER_MINUTE=100000 RUST_LOG=error \
-        "$CARPAL_BIN" serve --bind 127.0.0.1:0 --clock virtual --db "$dir/carpal.db" \
+        "$CARPAL_BIN" serve --bind 127.0.0.1:0 --clock virtual --db "$db" \
         >"$dir/server.out" 2>"$dir/server.err" &
     SERVER_PID=$!
     BASE=

@@ -230,6 +230,16 @@ pub fn parse_json<T: DeserializeOwned>(bytes: &[u8]) -> ApiResult<T> {
     // beginning already has a wrong field.
     serde_json::from_slice::<serde::de::IgnoredAny>(bytes)
         .map_err(|e| ApiError::Malformed(format!("the body is not valid JSON: {e}")))?;
+    // PostgreSQL's text cannot hold U+0000 (it would be a 500 there), and no field has a use
+    // for it: refused on either backend, naming the field. In JSON it can only be `\u0000`.
+    // (A body that is well-formed but no `Value`, a number beyond a double, is left to the
+    // typed parsing below, which says what is wrong.)
+    if bytes.windows(6).any(|w| w == b"\\u0000")
+        && let Ok(v) = serde_json::from_slice::<serde_json::Value>(bytes)
+        && let Some(path) = nul_at(&v, String::new())
+    {
+        return Err(ApiError::InvalidField(path, NUL.into()));
+    }
     // Well-formed: what is left is a wrong field, type or value (such as a number too large
     // for a double, 1e400).
     // The error names the field it is about (`limits.range_deg.FE: invalid length 1, …`).
@@ -239,6 +249,41 @@ pub fn parse_json<T: DeserializeOwned>(bytes: &[u8]) -> ApiResult<T> {
             p => ApiError::InvalidField(p, e.into_inner().to_string()),
         },
     )
+}
+
+const NUL: &str = "text may not contain the NUL character (U+0000)";
+
+/// Where in `v` a string (a value or a key) holds U+0000: its path (`notes`, `items[2].code`;
+/// `.` for the body itself).
+fn nul_at(v: &serde_json::Value, path: String) -> Option<String> {
+    use serde_json::Value;
+    let here = || {
+        if path.is_empty() {
+            ".".to_owned()
+        } else {
+            path.clone()
+        }
+    };
+    match v {
+        Value::String(s) if s.contains('\0') => Some(here()),
+        Value::Array(items) => items
+            .iter()
+            .enumerate()
+            .find_map(|(i, x)| nul_at(x, format!("{path}[{i}]"))),
+        Value::Object(fields) => fields.iter().find_map(|(k, x)| {
+            let at = if path.is_empty() {
+                k.clone()
+            } else {
+                format!("{path}.{k}")
+            };
+            if k.contains('\0') {
+                Some(at)
+            } else {
+                nul_at(x, at)
+            }
+        }),
+        _ => None,
+    }
 }
 
 /// Query parameters parsed into `T`; a bad query is a 400 problem.
@@ -251,6 +296,9 @@ impl<S: Send + Sync, T: DeserializeOwned> axum::extract::FromRequestParts<S> for
         parts: &mut axum::http::request::Parts,
         _: &S,
     ) -> Result<Self, ApiError> {
+        if parts.uri.query().is_some_and(|q| q.contains("%00")) {
+            return Err(ApiError::Malformed(format!("query parameters: {NUL}")));
+        }
         axum::extract::Query::<T>::try_from_uri(&parts.uri)
             .map(|q| ApiQuery(q.0))
             .map_err(|e| ApiError::Malformed(e.body_text()))

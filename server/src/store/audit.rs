@@ -42,7 +42,7 @@ impl Store {
     ) -> Result<Option<(String, Option<String>)>, Error> {
         sqlx::query_as(
             "SELECT a.at, u.username FROM audit a LEFT JOIN users u ON u.id = a.user_id \
-             WHERE a.target = ? AND a.action = ? ORDER BY a.id DESC LIMIT 1",
+             WHERE a.target = $1 AND a.action = $2 ORDER BY a.id DESC LIMIT 1",
         )
         .bind(target)
         .bind(action)
@@ -61,7 +61,7 @@ impl Store {
         detail: Option<&str>,
     ) -> Result<(), Error> {
         sqlx::query(
-            "INSERT INTO audit (at, user_id, action, target, detail) VALUES (?, ?, ?, ?, ?)",
+            "INSERT INTO audit (at, user_id, action, target, detail) VALUES ($1, $2, $3, $4, $5)",
         )
         .bind(at)
         .bind(user_id)
@@ -76,7 +76,7 @@ impl Store {
     /// The newest `limit` entries, newest first.
     pub async fn audit_log(&self, limit: i64) -> Result<Vec<AuditEntry>, Error> {
         sqlx::query_as(
-            "SELECT id, at, user_id, action, target, detail FROM audit ORDER BY id DESC LIMIT ?",
+            "SELECT id, at, user_id, action, target, detail FROM audit ORDER BY id DESC LIMIT $1",
         )
         .bind(limit)
         .fetch_all(self.pool())

@@ -1,6 +1,10 @@
-//! Storage (DESIGN §7): sqlx on SQLite in WAL mode, the migrations of `migrations/` applied at
-//! open. Every SQL statement of the server lives in this module and nowhere else; the SQL is
-//! plain enough to run on PostgreSQL later (text times in RFC 3339 UTC, JSON as text).
+//! Storage (DESIGN §7): sqlx's `Any` driver on one of two backends, SQLite in WAL mode (the
+//! embedded default, a file) or PostgreSQL (`--db postgres://…`), with the migrations of
+//! `migrations/sqlite` or `migrations/postgres` applied at open. Every SQL statement of the
+//! server lives in this module and nowhere else, and one text serves both backends: `$N`
+//! parameters, times as RFC 3339 UTC text, JSON as text, integers as BIGINT, sums cast to
+//! BIGINT, booleans never read back (counted instead). Where the two must differ (a write
+//! transaction, a WAL checkpoint) the store asks [`Store::backend`].
 
 pub mod audit;
 pub mod audit_queue;
@@ -12,43 +16,80 @@ pub mod sessions;
 pub mod space;
 pub mod users;
 
-use sqlx::SqlitePool;
-use sqlx::sqlite::{SqliteConnectOptions, SqliteJournalMode, SqlitePoolOptions, SqliteSynchronous};
+use sqlx::any::{AnyConnectOptions, AnyPoolOptions};
+use sqlx::{AnyConnection, AnyPool, Connection, Executor};
 use std::path::{Path, PathBuf};
 use std::str::FromStr;
-use std::sync::Arc;
-use std::time::Duration;
+use std::sync::{Arc, Mutex};
 
 /// A storage error. The message is for the server's log, never for a client.
 pub type Error = sqlx::Error;
 
+/// The database server behind a store.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Backend {
+    Sqlite,
+    Postgres,
+}
+
 /// The database.
 #[derive(Clone)]
 pub struct Store {
-    pool: SqlitePool,
+    pool: AnyPool,
+    backend: Backend,
     /// One server per database: held while any clone of the store lives.
-    _lock: Option<Arc<lock::DbLock>>,
-    /// The database file (`None` in memory).
+    _lock: Option<Arc<Lock>>,
+    /// The SQLite database file (`None` in memory and on PostgreSQL).
     file: Option<PathBuf>,
     /// Bytes kept free beyond what a session needs ([`space`]).
     min_free: u64,
 }
 
-/// Where `--db` points: a file name, taken as it is (spaces, `%`, `?` and all), unless it
-/// starts with `sqlite:`, which makes it an sqlx SQLite URL (`sqlite://file.db?mode=rwc`).
-/// Returns the connect options and the database file (`None` for an in-memory database).
-pub fn target(db: &Path) -> Result<(SqliteConnectOptions, Option<PathBuf>), String> {
+/// What keeps a second server off the database: a lock file beside a SQLite file, or a
+/// session-level advisory lock held by one connection of its own on PostgreSQL.
+enum Lock {
+    File(#[allow(dead_code)] lock::DbLock),
+    Postgres(#[allow(dead_code)] Mutex<AnyConnection>),
+}
+
+/// The key of the PostgreSQL advisory lock that one server holds on its database
+/// (`pg_try_advisory_lock`): "carpal" in ASCII.
+pub const PG_LOCK_KEY: i64 = 0x6361_7270_616c;
+
+/// Where `--db` points.
+#[derive(Debug, PartialEq)]
+pub enum Target {
+    /// A SQLite database: the sqlx URL to open and the file (`None` in memory).
+    Sqlite { url: String, file: Option<PathBuf> },
+    /// A PostgreSQL server: its URL.
+    Postgres { url: String },
+}
+
+/// Where `--db` points: a PostgreSQL URL when it starts with `postgres://` or
+/// `postgresql://`; an sqlx SQLite URL when it starts with `sqlite:` (`sqlite://file.db?mode=rwc`);
+/// otherwise a file name, taken as it is (spaces, `%`, `?` and all).
+pub fn target(db: &Path) -> Result<Target, String> {
     let s = db.to_string_lossy();
-    if s.starts_with("sqlite:") {
-        let opts =
-            SqliteConnectOptions::from_str(&s).map_err(|e| format!("bad database URL {s}: {e}"))?;
+    if s.starts_with("postgres://") || s.starts_with("postgresql://") {
+        return Ok(Target::Postgres {
+            url: s.into_owned(),
+        });
+    }
+    let (url, file) = if s.starts_with("sqlite:") {
+        let opts = sqlx::sqlite::SqliteConnectOptions::from_str(&s)
+            .map_err(|e| format!("bad database URL {s}: {e}"))?;
         let file = opts.get_filename().to_owned();
         let name = file.to_string_lossy();
         let on_disk = !(name.is_empty()
             || name.starts_with(":memory:")
             || name.starts_with("file:")
             || s.contains("mode=memory"));
-        Ok((opts, on_disk.then_some(file)))
+        let url = if s.contains("mode=") {
+            s.into_owned()
+        } else {
+            format!("{s}{}mode=rwc", if s.contains('?') { '&' } else { '?' })
+        };
+        (url, on_disk.then_some(file))
     } else {
         // SQLite reads a name starting with `file:` as a URI: keep it a name.
         let file = if s.starts_with("file:") {
@@ -56,7 +97,44 @@ pub fn target(db: &Path) -> Result<(SqliteConnectOptions, Option<PathBuf>), Stri
         } else {
             db.to_owned()
         };
-        Ok((SqliteConnectOptions::new().filename(&file), Some(file)))
+        let abs = std::path::absolute(&file)
+            .map_err(|e| format!("cannot resolve the database file {}: {e}", file.display()))?;
+        // Every byte but the unreserved ones and `/` percent-encoded: sqlx decodes the path.
+        const PATH: &percent_encoding::AsciiSet = &percent_encoding::NON_ALPHANUMERIC
+            .remove(b'/')
+            .remove(b'-')
+            .remove(b'_')
+            .remove(b'.')
+            .remove(b'~');
+        let encoded = percent_encoding::percent_encode(abs.as_os_str().as_encoded_bytes(), PATH);
+        (format!("sqlite://{encoded}?mode=rwc"), Some(file))
+    };
+    Ok(Target::Sqlite { url, file })
+}
+
+impl Target {
+    /// The target as it may be logged: a PostgreSQL URL without its password.
+    pub fn display(&self) -> String {
+        match self {
+            Target::Sqlite { file: Some(f), .. } => f.display().to_string(),
+            Target::Sqlite { url, .. } => url.clone(),
+            Target::Postgres { url } => redact(url),
+        }
+    }
+}
+
+/// A PostgreSQL URL with its password (if any) replaced by `***`.
+pub fn redact(url: &str) -> String {
+    let Some((scheme, rest)) = url.split_once("://") else {
+        return url.to_owned();
+    };
+    let host_end = rest.find(['/', '?']).unwrap_or(rest.len());
+    match rest[..host_end].rfind('@') {
+        Some(at) => match rest[..at].find(':') {
+            Some(colon) => format!("{scheme}://{}:***{}", &rest[..colon], &rest[at..]),
+            None => url.to_owned(),
+        },
+        None => url.to_owned(),
     }
 }
 
@@ -88,6 +166,41 @@ pub fn is_unique_violation(e: &Error) -> bool {
         .is_some_and(|d| d.is_unique_violation())
 }
 
+/// One connection of its own holding the database's advisory lock, or why not.
+async fn postgres_lock(opts: &AnyConnectOptions, name: &str) -> Result<AnyConnection, String> {
+    let mut conn = AnyConnection::connect_with(opts)
+        .await
+        .map_err(|e| format!("cannot open the database {name}: {e}"))?;
+    // The boolean read as a number: the `Any` driver reads no PostgreSQL boolean as one.
+    let held: i64 =
+        sqlx::query_scalar("SELECT CASE WHEN pg_try_advisory_lock($1) THEN 1 ELSE 0 END")
+            .bind(PG_LOCK_KEY)
+            .fetch_one(&mut conn)
+            .await
+            .map_err(|e| format!("cannot lock the database {name}: {e}"))?;
+    if held == 0 {
+        let pid: Option<i64> = sqlx::query_scalar(
+            "SELECT CAST(pid AS BIGINT) FROM pg_locks WHERE locktype = 'advisory' \
+             AND granted AND database = (SELECT oid FROM pg_database \
+                                         WHERE datname = current_database()) \
+             AND (CAST(classid AS BIGINT) << 32) + CAST(objid AS BIGINT) = $1 LIMIT 1",
+        )
+        .bind(PG_LOCK_KEY)
+        .fetch_optional(&mut conn)
+        .await
+        .ok()
+        .flatten();
+        return Err(format!(
+            "the database {name} is in use by another carpal server (its advisory lock \
+             {PG_LOCK_KEY} is held{}); one server per database until robots are registered \
+             (issue 15)",
+            pid.map(|p| format!(" by PostgreSQL backend process {p}"))
+                .unwrap_or_default()
+        ));
+    }
+    Ok(conn)
+}
+
 impl Store {
     /// A store on a fresh database in a temporary folder, which lives as long as the second
     /// value (for tests).
@@ -100,36 +213,65 @@ impl Store {
         (s, dir)
     }
 
-    /// Open (creating if needed) the database file at `path` (see [`target`]), take its
-    /// one-server lock ([`lock`]), and apply the migrations.
+    /// Open (creating if needed) the database `--db` names (see [`target`]), take its
+    /// one-server lock ([`lock`], or an advisory lock on PostgreSQL), and apply the migrations.
     pub async fn open(path: &Path) -> Result<Store, String> {
-        let (opts, file) = target(path)?;
+        sqlx::any::install_default_drivers();
+        let target = target(path)?;
+        let name = target.display();
+        let (url, backend, file) = match &target {
+            Target::Sqlite { url, file } => (url.as_str(), Backend::Sqlite, file.clone()),
+            Target::Postgres { url } => (url.as_str(), Backend::Postgres, None),
+        };
+        let opts = AnyConnectOptions::from_str(url)
+            .map_err(|e| format!("bad database URL {name}: {e}"))?;
         // Before anything reads or writes the database.
-        let lock = file
-            .as_deref()
-            .map(lock::DbLock::acquire)
-            .transpose()?
-            .map(Arc::new);
-        let opts = opts
-            .create_if_missing(true)
-            .journal_mode(SqliteJournalMode::Wal)
-            // With WAL, NORMAL loses nothing when the process dies; only an OS crash can lose
-            // the last transactions.
-            .synchronous(SqliteSynchronous::Normal)
-            .foreign_keys(true)
-            .busy_timeout(Duration::from_secs(5));
-        let pool = SqlitePoolOptions::new()
-            .max_connections(4)
+        let lock = match backend {
+            Backend::Sqlite => file
+                .as_deref()
+                .map(lock::DbLock::acquire)
+                .transpose()?
+                .map(Lock::File),
+            Backend::Postgres => Some(Lock::Postgres(Mutex::new(
+                postgres_lock(&opts, &name).await?,
+            ))),
+        };
+        let pool = AnyPoolOptions::new()
+            .max_connections(match (backend, &file) {
+                (Backend::Sqlite, Some(_)) => 4,
+                // The `Any` driver opens each connection from the URL afresh, and an in-memory
+                // URL would give each a database of its own.
+                (Backend::Sqlite, None) => 1,
+                (Backend::Postgres, _) => 8,
+            })
+            .after_connect(move |conn, _| {
+                Box::pin(async move {
+                    // A write waits at most 5 s for another's lock, then fails (and a session
+                    // faults) rather than hanging. On SQLite, with WAL, NORMAL loses nothing
+                    // when the process dies; only an OS crash can lose the last transactions.
+                    conn.execute(match backend {
+                        Backend::Sqlite => {
+                            "PRAGMA journal_mode = WAL; PRAGMA synchronous = NORMAL; \
+                             PRAGMA foreign_keys = ON; PRAGMA busy_timeout = 5000;"
+                        }
+                        Backend::Postgres => "SET lock_timeout = '5s'",
+                    })
+                    .await?;
+                    Ok(())
+                })
+            })
             .connect_with(opts)
             .await
-            .map_err(|e| format!("cannot open the database {}: {e}", path.display()))?;
-        sqlx::migrate!("../migrations")
-            .run(&pool)
-            .await
-            .map_err(|e| format!("cannot migrate the database {}: {e}", path.display()))?;
+            .map_err(|e| format!("cannot open the database {name}: {e}"))?;
+        let migrated = match backend {
+            Backend::Sqlite => sqlx::migrate!("../migrations/sqlite").run(&pool).await,
+            Backend::Postgres => sqlx::migrate!("../migrations/postgres").run(&pool).await,
+        };
+        migrated.map_err(|e| format!("cannot migrate the database {name}: {e}"))?;
         let store = Store {
             pool,
-            _lock: lock,
+            backend,
+            _lock: lock.map(Arc::new),
             file,
             min_free: space::DEFAULT_MIN_FREE_MIB << 20,
         };
@@ -143,7 +285,7 @@ impl Store {
                 }
             })
             .await
-            .map_err(|e| format!("cannot convert the samples of {}: {e}", path.display()))?;
+            .map_err(|e| format!("cannot convert the samples of {name}: {e}"))?;
         if converted > 0 {
             tracing::info!(
                 "{converted} sample chunks converted; the file shrinks only after `VACUUM` \
@@ -183,8 +325,32 @@ impl Store {
     }
 
     /// The connection pool, for this module's submodules.
-    fn pool(&self) -> &SqlitePool {
+    fn pool(&self) -> &AnyPool {
         &self.pool
+    }
+
+    /// Which database server this is.
+    pub fn backend(&self) -> Backend {
+        self.backend
+    }
+
+    /// A transaction that writes, holding the database's write lock from its start: SQLite's
+    /// `BEGIN IMMEDIATE` (a deferred transaction that reads first and then writes fails with
+    /// SQLITE_BUSY_SNAPSHOT, no busy wait, when another connection wrote in between), and on
+    /// PostgreSQL a transaction-level advisory lock that serialises these read-then-write
+    /// transactions as SQLite does.
+    async fn write(&self) -> Result<sqlx::Transaction<'static, sqlx::Any>, Error> {
+        match self.backend {
+            Backend::Sqlite => self.pool.begin_with("BEGIN IMMEDIATE").await,
+            Backend::Postgres => {
+                let mut tx = self.pool.begin().await?;
+                sqlx::query("SELECT pg_advisory_xact_lock($1)")
+                    .bind(PG_LOCK_KEY + 1)
+                    .execute(&mut *tx)
+                    .await?;
+                Ok(tx)
+            }
+        }
     }
 
     /// Close every connection (checkpoints the WAL).

@@ -127,10 +127,10 @@ impl Store {
         user_id: i64,
     ) -> Result<Patient, Error> {
         let t = now();
-        let mut tx = self.pool().begin_with("BEGIN IMMEDIATE").await?;
+        let mut tx = self.write().await?;
         let row: Row = sqlx::query_as(&format!(
             "INSERT INTO patients (code, notes, side, limits, created_at, updated_at) \
-             VALUES (?, ?, ?, ?, ?, ?) RETURNING {COLUMNS}"
+             VALUES ($1, $2, $3, $4, $5, $6) RETURNING {COLUMNS}"
         ))
         .bind(code)
         .bind(notes)
@@ -151,7 +151,7 @@ impl Store {
     /// A patient by id.
     pub async fn patient(&self, id: i64) -> Result<Option<Patient>, Error> {
         let row: Option<Row> =
-            sqlx::query_as(&format!("SELECT {COLUMNS} FROM patients WHERE id = ?"))
+            sqlx::query_as(&format!("SELECT {COLUMNS} FROM patients WHERE id = $1"))
                 .bind(id)
                 .fetch_optional(self.pool())
                 .await?;
@@ -165,7 +165,7 @@ impl Store {
         id: i64,
     ) -> Result<Option<(Option<serde_json::Value>, String)>, Error> {
         let row: Option<(Option<String>, String)> =
-            sqlx::query_as("SELECT program, updated_at FROM patients WHERE id = ?")
+            sqlx::query_as("SELECT program, updated_at FROM patients WHERE id = $1")
                 .bind(id)
                 .fetch_optional(self.pool())
                 .await?;
@@ -188,7 +188,7 @@ impl Store {
     ) -> Result<bool, Error> {
         let mut tx = self.pool().begin().await?;
         let at = now();
-        let n = sqlx::query("UPDATE patients SET program = ?, updated_at = ? WHERE id = ?")
+        let n = sqlx::query("UPDATE patients SET program = $1, updated_at = $2 WHERE id = $3")
             .bind(program.map(json))
             .bind(&at)
             .bind(id)
@@ -199,7 +199,7 @@ impl Store {
             return Ok(false);
         }
         sqlx::query(
-            "INSERT INTO audit (at, user_id, action, target, detail) VALUES (?, ?, ?, ?, ?)",
+            "INSERT INTO audit (at, user_id, action, target, detail) VALUES ($1, $2, $3, $4, $5)",
         )
         .bind(&at)
         .bind(by)
@@ -221,16 +221,14 @@ impl Store {
         offset: i64,
     ) -> Result<(Vec<Patient>, i64), Error> {
         let pattern = format!("%{}%", like_literal(&q.unwrap_or("").to_lowercase()));
-        let filter = r"WHERE lower(code) LIKE ? ESCAPE '\' OR lower(notes) LIKE ? ESCAPE '\'";
+        let filter = r"WHERE lower(code) LIKE $1 ESCAPE '\' OR lower(notes) LIKE $1 ESCAPE '\'";
         let total: i64 = sqlx::query_scalar(&format!("SELECT COUNT(*) FROM patients {filter}"))
-            .bind(&pattern)
             .bind(&pattern)
             .fetch_one(self.pool())
             .await?;
         let rows: Vec<Row> = sqlx::query_as(&format!(
-            "SELECT {COLUMNS} FROM patients {filter} ORDER BY code LIMIT ? OFFSET ?"
+            "SELECT {COLUMNS} FROM patients {filter} ORDER BY code LIMIT $2 OFFSET $3"
         ))
-        .bind(&pattern)
         .bind(&pattern)
         .bind(limit)
         .bind(offset)
@@ -268,8 +266,8 @@ impl Store {
         accepting: Option<i64>,
     ) -> Result<Option<(Patient, bool)>, Error> {
         let t = now();
-        let mut tx = self.pool().begin_with("BEGIN IMMEDIATE").await?;
-        let old: Option<String> = sqlx::query_scalar("SELECT limits FROM patients WHERE id = ?")
+        let mut tx = self.write().await?;
+        let old: Option<String> = sqlx::query_scalar("SELECT limits FROM patients WHERE id = $1")
             .bind(p.id)
             .fetch_optional(&mut *tx)
             .await?;
@@ -277,8 +275,8 @@ impl Store {
         let old: Option<SafeRange> = decode(&old)?;
         if let Some(a) = accepting {
             let n = sqlx::query(
-                "UPDATE sessions SET accepted_at = ?, accepted_by = ? \
-                 WHERE id = ? AND accepted_at IS NULL",
+                "UPDATE sessions SET accepted_at = $1, accepted_by = $2 \
+                 WHERE id = $3 AND accepted_at IS NULL",
             )
             .bind(&t)
             .bind(user_id)
@@ -292,8 +290,8 @@ impl Store {
             }
         }
         let row: Row = sqlx::query_as(&format!(
-            "UPDATE patients SET code = ?, notes = ?, side = ?, limits = ?, updated_at = ? \
-             WHERE id = ? RETURNING {COLUMNS}"
+            "UPDATE patients SET code = $1, notes = $2, side = $3, limits = $4, updated_at = $5 \
+             WHERE id = $6 RETURNING {COLUMNS}"
         ))
         .bind(&p.code)
         .bind(&p.notes)
@@ -314,7 +312,7 @@ impl Store {
     pub async fn range_history(&self, id: i64) -> Result<Vec<RangeChange>, Error> {
         let rows: Vec<RangeRow> = sqlx::query_as(
             "SELECT id, patient_id, at, user_id, source, old, new FROM range_history \
-             WHERE patient_id = ? ORDER BY id",
+             WHERE patient_id = $1 ORDER BY id",
         )
         .bind(id)
         .fetch_all(self.pool())
@@ -339,13 +337,9 @@ impl Store {
         // IMMEDIATE: the write lock from the start. A deferred transaction reads first and
         // then fails with SQLITE_BUSY_SNAPSHOT (517, "database is locked", no busy wait) when
         // another connection wrote in between: a 500 that schemathesis found.
-        let mut tx = self
-            .pool()
-            .begin_with("BEGIN IMMEDIATE")
-            .await
-            .map_err(DeleteError::Store)?;
+        let mut tx = self.write().await.map_err(DeleteError::Store)?;
         let kept: i64 = sqlx::query_scalar(
-            "SELECT COUNT(*) FROM sessions WHERE patient_id = ? AND status <> 'cancelled'",
+            "SELECT COUNT(*) FROM sessions WHERE patient_id = $1 AND status <> 'cancelled'",
         )
         .bind(id)
         .fetch_one(&mut *tx)
@@ -354,17 +348,17 @@ impl Store {
         if kept > 0 {
             return Err(DeleteError::HasHistory(kept));
         }
-        sqlx::query("DELETE FROM range_history WHERE patient_id = ?")
+        sqlx::query("DELETE FROM range_history WHERE patient_id = $1")
             .bind(id)
             .execute(&mut *tx)
             .await
             .map_err(DeleteError::Store)?;
-        sqlx::query("DELETE FROM sessions WHERE patient_id = ?")
+        sqlx::query("DELETE FROM sessions WHERE patient_id = $1")
             .bind(id)
             .execute(&mut *tx)
             .await
             .map_err(DeleteError::Store)?;
-        let n = sqlx::query("DELETE FROM patients WHERE id = ?")
+        let n = sqlx::query("DELETE FROM patients WHERE id = $1")
             .bind(id)
             .execute(&mut *tx)
             .await
@@ -379,7 +373,7 @@ impl Store {
 
 /// One entry of the range history, and the audit log's line for it.
 async fn record_range(
-    tx: &mut sqlx::SqliteConnection,
+    tx: &mut sqlx::AnyConnection,
     patient_id: i64,
     at: &str,
     user_id: Option<i64>,
@@ -390,7 +384,7 @@ async fn record_range(
     let (old, new) = (json(&old), json(&new));
     sqlx::query(
         "INSERT INTO range_history (patient_id, at, user_id, source, old, new) \
-         VALUES (?, ?, ?, ?, ?, ?)",
+         VALUES ($1, $2, $3, $4, $5, $6)",
     )
     .bind(patient_id)
     .bind(at)
@@ -401,7 +395,7 @@ async fn record_range(
     .execute(&mut *tx)
     .await?;
     sqlx::query(
-        "INSERT INTO audit (at, user_id, action, target, detail) VALUES (?, ?, 'range', ?, ?)",
+        "INSERT INTO audit (at, user_id, action, target, detail) VALUES ($1, $2, 'range', $3, $4)",
     )
     .bind(at)
     .bind(user_id)

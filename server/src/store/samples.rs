@@ -115,7 +115,7 @@ impl Store {
     ) -> Result<(), Error> {
         sqlx::query(
             "INSERT INTO sample_chunks (session_id, seq, k0, n, format, data) \
-             VALUES (?, ?, ?, ?, ?, ?)",
+             VALUES ($1, $2, $3, $4, $5, $6)",
         )
         .bind(session_id)
         .bind(seq)
@@ -137,7 +137,7 @@ impl Store {
     ) -> Result<Vec<Chunk>, Error> {
         sqlx::query_as(
             "SELECT seq, k0, n, format, data FROM sample_chunks \
-             WHERE session_id = ? AND seq >= ? ORDER BY seq LIMIT ?",
+             WHERE session_id = $1 AND seq >= $2 ORDER BY seq LIMIT $3",
         )
         .bind(session_id)
         .bind(from_seq)
@@ -158,7 +158,7 @@ impl Store {
         while done < total {
             let mut tx = self.pool().begin().await?;
             let batch: Vec<(i64, i64, i64, Vec<u8>)> = sqlx::query_as(
-                "SELECT session_id, seq, k0, data FROM sample_chunks WHERE format = 1 LIMIT ?",
+                "SELECT session_id, seq, k0, data FROM sample_chunks WHERE format = 1 LIMIT $1",
             )
             .bind(CONVERT_BATCH)
             .fetch_all(&mut *tx)
@@ -177,8 +177,8 @@ impl Store {
                     )))));
                 }
                 sqlx::query(
-                    "UPDATE sample_chunks SET format = ?, n = ?, data = ? \
-                     WHERE session_id = ? AND seq = ?",
+                    "UPDATE sample_chunks SET format = $1, n = $2, data = $3 \
+                     WHERE session_id = $4 AND seq = $5",
                 )
                 .bind(compact::FORMAT)
                 .bind(samples.len() as i64)
@@ -199,16 +199,19 @@ impl Store {
     /// benchmarks (`benches/samples.rs`); its id.
     #[doc(hidden)]
     pub async fn bench_session(&self) -> Result<i64, Error> {
+        let mut tag = [0u8; 4];
+        getrandom::fill(&mut tag).map_err(|e| Error::Io(std::io::Error::other(e.to_string())))?;
         let patient: i64 = sqlx::query_scalar(
             "INSERT INTO patients (code, notes, limits, created_at, updated_at) \
-             VALUES ('BENCH-' || hex(randomblob(4)), '', '{}', 'x', 'x') RETURNING id",
+             VALUES ($1, '', '{}', 'x', 'x') RETURNING id",
         )
+        .bind(format!("BENCH-{}", hex::encode(tag)))
         .fetch_one(self.pool())
         .await?;
         sqlx::query_scalar(
             "INSERT INTO sessions (patient_id, trajectory, controller, params, duration_s, \
              bounds, scheduled_for, status, created_at) \
-             VALUES (?, '\"group2\"', 'dlfnn-ntsmc', '{}', 0, '{}', 'x', 'completed', 'x') \
+             VALUES ($1, '\"group2\"', 'dlfnn-ntsmc', '{}', 0, '{}', 'x', 'completed', 'x') \
              RETURNING id",
         )
         .bind(patient)
@@ -216,8 +219,12 @@ impl Store {
         .await
     }
 
-    /// Copy the write-ahead log into the database file (as a clean shutdown does).
+    /// Copy SQLite's write-ahead log into the database file (as a clean shutdown does);
+    /// nothing on PostgreSQL.
     pub async fn checkpoint(&self) -> Result<(), Error> {
+        if self.backend() != super::Backend::Sqlite {
+            return Ok(());
+        }
         sqlx::query("PRAGMA wal_checkpoint(TRUNCATE)")
             .execute(self.pool())
             .await
@@ -226,10 +233,12 @@ impl Store {
 
     /// Samples stored for a session.
     pub async fn sample_count(&self, session_id: i64) -> Result<i64, Error> {
-        sqlx::query_scalar("SELECT COALESCE(SUM(n), 0) FROM sample_chunks WHERE session_id = ?")
-            .bind(session_id)
-            .fetch_one(self.pool())
-            .await
+        sqlx::query_scalar(
+            "SELECT CAST(COALESCE(SUM(n), 0) AS BIGINT) FROM sample_chunks WHERE session_id = $1",
+        )
+        .bind(session_id)
+        .fetch_one(self.pool())
+        .await
     }
 }
 
@@ -322,7 +331,7 @@ mod conversion_tests {
         // As a server before migration 0009 wrote them (the last chunk a partial one).
         for (seq, c) in samples.chunks(700).enumerate() {
             sqlx::query(
-                "INSERT INTO sample_chunks (session_id, seq, k0, n, data) VALUES (7, ?, ?, ?, ?)",
+                "INSERT INTO sample_chunks (session_id, seq, k0, n, data) VALUES (7, $1, $2, $3, $4)",
             )
             .bind(seq as i64)
             .bind(c[0].k as i64)

@@ -275,7 +275,7 @@ impl Store {
         let row: Row = sqlx::query_as(&format!(
             "INSERT INTO sessions (patient_id, trajectory, exercises, controller, params, \
              duration_s, bounds, scheduled_for, status, created_by, created_at) \
-             VALUES (?, ?, ?, ?, ?, ?, ?, ?, 'scheduled', ?, ?) RETURNING {COLUMNS}"
+             VALUES ($1, $2, $3, $4, $5, $6, $7, $8, 'scheduled', $9, $10) RETURNING {COLUMNS}"
         ))
         .bind(s.patient_id)
         .bind(json(&s.trajectory))
@@ -303,7 +303,7 @@ impl Store {
         let row: Row = sqlx::query_as(&format!(
             "INSERT INTO sessions (patient_id, trajectory, controller, params, duration_s, bounds, \
              scheduled_for, status, created_by, created_at, kind, assessment) \
-             VALUES (?, ?, ?, ?, ?, ?, ?, 'scheduled', ?, ?, ?, ?) RETURNING {COLUMNS}"
+             VALUES ($1, $2, $3, $4, $5, $6, $7, 'scheduled', $8, $9, $10, $11) RETURNING {COLUMNS}"
         ))
         .bind(a.patient_id)
         .bind(json(&a.trajectory))
@@ -324,7 +324,7 @@ impl Store {
     /// A session by id.
     pub async fn session(&self, id: i64) -> Result<Option<Session>, Error> {
         let row: Option<Row> =
-            sqlx::query_as(&format!("SELECT {COLUMNS} FROM sessions WHERE id = ?"))
+            sqlx::query_as(&format!("SELECT {COLUMNS} FROM sessions WHERE id = $1"))
                 .bind(id)
                 .fetch_optional(self.pool())
                 .await?;
@@ -333,9 +333,9 @@ impl Store {
 
     /// Sessions matching `f`, newest scheduled first, with the total before paging.
     pub async fn sessions(&self, f: &Filter) -> Result<(Vec<Session>, i64), Error> {
-        let filter = "WHERE (?1 IS NULL OR patient_id = ?1) AND (?2 IS NULL OR status = ?2) \
-                      AND (?3 IS NULL OR scheduled_for >= ?3) AND (?4 IS NULL OR scheduled_for < ?4) \
-                      AND (?7 IS NULL OR (kind <> 'exercise') = ?7)";
+        let filter = "WHERE ($1 IS NULL OR patient_id = $1) AND ($2 IS NULL OR status = $2) \
+                      AND ($3 IS NULL OR scheduled_for >= $3) AND ($4 IS NULL OR scheduled_for < $4) \
+                      AND ($7 IS NULL OR (kind <> 'exercise') = $7)";
         let status = f.status.map(Status::as_str);
         let total: i64 = sqlx::query_scalar(&format!("SELECT COUNT(*) FROM sessions {filter}"))
             .bind(f.patient_id)
@@ -349,7 +349,7 @@ impl Store {
             .await?;
         let rows: Vec<Row> = sqlx::query_as(&format!(
             "SELECT {COLUMNS} FROM sessions {filter} \
-             ORDER BY scheduled_for DESC, id DESC LIMIT ?5 OFFSET ?6"
+             ORDER BY scheduled_for DESC, id DESC LIMIT $5 OFFSET $6"
         ))
         .bind(f.patient_id)
         .bind(status)
@@ -371,7 +371,7 @@ impl Store {
     /// oldest first: the series `GET /patients/{id}/progress` gives.
     pub async fn ended_records(&self, patient_id: i64) -> Result<Vec<Session>, Error> {
         let rows: Vec<Row> = sqlx::query_as(&format!(
-            "SELECT {COLUMNS} FROM sessions WHERE patient_id = ? AND started_at IS NOT NULL \
+            "SELECT {COLUMNS} FROM sessions WHERE patient_id = $1 AND started_at IS NOT NULL \
              AND status IN ('completed', 'stopped', 'faulted', 'interrupted') \
              ORDER BY started_at, id"
         ))
@@ -389,21 +389,21 @@ impl Store {
         notes: &SessionNotes,
         user_id: i64,
     ) -> Result<bool, Error> {
-        let mut tx = self.pool().begin_with("BEGIN IMMEDIATE").await?;
+        let mut tx = self.write().await?;
         let old: Option<Option<String>> =
-            sqlx::query_scalar("SELECT notes FROM sessions WHERE id = ?")
+            sqlx::query_scalar("SELECT notes FROM sessions WHERE id = $1")
                 .bind(id)
                 .fetch_optional(&mut *tx)
                 .await?;
         let Some(old) = old else { return Ok(false) };
         let new = json(notes);
-        sqlx::query("UPDATE sessions SET notes = ? WHERE id = ?")
+        sqlx::query("UPDATE sessions SET notes = $1 WHERE id = $2")
             .bind(&new)
             .bind(id)
             .execute(&mut *tx)
             .await?;
         sqlx::query(
-            "INSERT INTO audit (at, user_id, action, target, detail) VALUES (?, ?, 'notes', ?, ?)",
+            "INSERT INTO audit (at, user_id, action, target, detail) VALUES ($1, $2, 'notes', $3, $4)",
         )
         .bind(now())
         .bind(user_id)
@@ -418,7 +418,7 @@ impl Store {
     /// Move a scheduled session to a new time; false unless it was `scheduled`.
     pub async fn reschedule(&self, id: i64, scheduled_for: &str) -> Result<bool, Error> {
         let n = sqlx::query(
-            "UPDATE sessions SET scheduled_for = ? WHERE id = ? AND status = 'scheduled'",
+            "UPDATE sessions SET scheduled_for = $1 WHERE id = $2 AND status = 'scheduled'",
         )
         .bind(scheduled_for)
         .bind(id)
@@ -433,9 +433,9 @@ impl Store {
     pub async fn transition(&self, id: i64, from: Status, to: Status) -> Result<bool, Error> {
         let started = (to == Status::Running).then(now);
         let n = sqlx::query(
-            "UPDATE sessions SET status = ?1, \
-             started_at = CASE WHEN ?1 = 'scheduled' THEN NULL ELSE COALESCE(?2, started_at) END \
-             WHERE id = ?3 AND status = ?4",
+            "UPDATE sessions SET status = $1, \
+             started_at = CASE WHEN $1 = 'scheduled' THEN NULL ELSE COALESCE($2, started_at) END \
+             WHERE id = $3 AND status = $4",
         )
         .bind(to.as_str())
         .bind(started)
@@ -452,9 +452,9 @@ impl Store {
     /// a start-up repair must not flip back to `completed`).
     pub async fn finish_session(&self, id: i64, f: &Finish<'_>) -> Result<bool, Error> {
         let n = sqlx::query(
-            "UPDATE sessions SET status = ?, reason = ?, metrics = ?, outcomes = ?, timing = ?, \
-             samples = ?, dropped_samples = ?, ended_at = ?, result = ? \
-             WHERE id = ? AND status = 'running'",
+            "UPDATE sessions SET status = $1, reason = $2, metrics = $3, outcomes = $4, timing = $5, \
+             samples = $6, dropped_samples = $7, ended_at = $8, result = $9 \
+             WHERE id = $10 AND status = 'running'",
         )
         .bind(f.status.as_str())
         .bind(f.reason)
@@ -479,13 +479,14 @@ impl Store {
         id: i64,
         metrics: &serde_json::Value,
     ) -> Result<bool, Error> {
-        let n =
-            sqlx::query("UPDATE sessions SET metrics = ? WHERE id = ? AND status = 'interrupted'")
-                .bind(json(metrics))
-                .bind(id)
-                .execute(self.pool())
-                .await?
-                .rows_affected();
+        let n = sqlx::query(
+            "UPDATE sessions SET metrics = $1 WHERE id = $2 AND status = 'interrupted'",
+        )
+        .bind(json(metrics))
+        .bind(id)
+        .execute(self.pool())
+        .await?
+        .rows_affected();
         Ok(n == 1)
     }
 
@@ -496,9 +497,11 @@ impl Store {
     pub async fn interrupt_running(&self) -> Result<Vec<i64>, Error> {
         let ids: Vec<i64> = sqlx::query_scalar(
             "UPDATE sessions SET status = 'interrupted', \
-             reason = 'the server stopped while the session ran', ended_at = ?, \
-             samples = (SELECT COALESCE(SUM(n), 0) FROM sample_chunks c WHERE c.session_id = sessions.id), \
-             dropped_samples = (SELECT COALESCE(MAX(k0 + n) - SUM(n), 0) FROM sample_chunks c \
+             reason = 'the server stopped while the session ran', ended_at = $1, \
+             samples = (SELECT CAST(COALESCE(SUM(n), 0) AS BIGINT) FROM sample_chunks c \
+                        WHERE c.session_id = sessions.id), \
+             dropped_samples = (SELECT CAST(COALESCE(MAX(k0 + n) - SUM(n), 0) AS BIGINT) \
+                                FROM sample_chunks c \
                                 WHERE c.session_id = sessions.id) \
              WHERE status = 'running' RETURNING id",
         )
@@ -557,7 +560,7 @@ mod tests {
             "an end that finds the session no longer running is reported"
         );
         let (status, samples): (String, i64) =
-            sqlx::query_as("SELECT status, samples FROM sessions WHERE id = ?")
+            sqlx::query_as("SELECT status, samples FROM sessions WHERE id = $1")
                 .bind(id)
                 .fetch_one(s.pool())
                 .await

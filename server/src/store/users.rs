@@ -77,7 +77,7 @@ impl Store {
         role: Role,
     ) -> Result<User, Error> {
         let id: i64 = sqlx::query_scalar(
-            "INSERT INTO users (username, password_hash, role, created_at) VALUES (?, ?, ?, ?) \
+            "INSERT INTO users (username, password_hash, role, created_at) VALUES ($1, $2, $3, $4) \
              RETURNING id",
         )
         .bind(username)
@@ -97,7 +97,7 @@ impl Store {
     pub async fn user_by_name(&self, username: &str) -> Result<Option<(User, String)>, Error> {
         let row: Option<UserRow> = sqlx::query_as(
             "SELECT id, username, role, password_hash FROM users \
-             WHERE username = ? AND removed_at IS NULL",
+             WHERE username = $1 AND removed_at IS NULL",
         )
         .bind(username)
         .fetch_optional(self.pool())
@@ -118,7 +118,7 @@ impl Store {
     /// The user `id`, unless removed.
     pub async fn user(&self, id: i64) -> Result<Option<User>, Error> {
         let row: Option<UserRow> = sqlx::query_as(&format!(
-            "SELECT {COLUMNS} FROM users WHERE id = ? AND removed_at IS NULL"
+            "SELECT {COLUMNS} FROM users WHERE id = $1 AND removed_at IS NULL"
         ))
         .bind(id)
         .fetch_optional(self.pool())
@@ -128,12 +128,13 @@ impl Store {
 
     /// Whether `username` belongs to a removed user (it stays taken).
     pub async fn username_removed(&self, username: &str) -> Result<bool, Error> {
-        sqlx::query_scalar(
-            "SELECT EXISTS (SELECT 1 FROM users WHERE username = ? AND removed_at IS NOT NULL)",
+        let n: i64 = sqlx::query_scalar(
+            "SELECT COUNT(*) FROM users WHERE username = $1 AND removed_at IS NOT NULL",
         )
         .bind(username)
         .fetch_one(self.pool())
-        .await
+        .await?;
+        Ok(n > 0)
     }
 
     /// Give user `id` a new role and/or password hash (`None` keeps it) and revoke every token
@@ -144,12 +145,14 @@ impl Store {
         role: Option<Role>,
         password_hash: Option<&str>,
     ) -> Result<User, ChangeError> {
-        let mut tx = self.pool().begin().await?;
+        // The write lock from the start: on PostgreSQL two admins removing each other would
+        // otherwise each see the other still an admin (write skew) and both succeed.
+        let mut tx = self.write().await?;
         let row: Option<UserRow> = sqlx::query_as(&format!(
-            "UPDATE users SET role = COALESCE(?1, role), \
-             password_hash = COALESCE(?2, password_hash) \
-             WHERE id = ?3 AND removed_at IS NULL \
-             AND (COALESCE(?1, role) = 'admin' OR {ANOTHER_ADMIN_STAYS}) RETURNING {COLUMNS}"
+            "UPDATE users SET role = COALESCE($1, role), \
+             password_hash = COALESCE($2, password_hash) \
+             WHERE id = $3 AND removed_at IS NULL \
+             AND (COALESCE($1, role) = 'admin' OR {ANOTHER_ADMIN_STAYS}) RETURNING {COLUMNS}"
         ))
         .bind(role.map(Role::as_str))
         .bind(password_hash)
@@ -162,9 +165,11 @@ impl Store {
     /// Remove user `id`: the row stays for the history, marked removed; their tokens go.
     /// Refused, changing nothing, if they are the last admin.
     pub async fn remove_user(&self, id: i64) -> Result<User, ChangeError> {
-        let mut tx = self.pool().begin().await?;
+        // The write lock from the start: on PostgreSQL two admins removing each other would
+        // otherwise each see the other still an admin (write skew) and both succeed.
+        let mut tx = self.write().await?;
         let row: Option<UserRow> = sqlx::query_as(&format!(
-            "UPDATE users SET removed_at = ? WHERE id = ? AND removed_at IS NULL \
+            "UPDATE users SET removed_at = $1 WHERE id = $2 AND removed_at IS NULL \
              AND {ANOTHER_ADMIN_STAYS} RETURNING {COLUMNS}"
         ))
         .bind(now())
@@ -185,14 +190,15 @@ impl Store {
         expires_at: &str,
         keep: usize,
     ) -> Result<Vec<String>, Error> {
-        let mut tx = self.pool().begin().await?;
+        // Serialised with other logins, so the cap holds on PostgreSQL too.
+        let mut tx = self.write().await?;
         let mut gone: Vec<String> =
-            sqlx::query_scalar("DELETE FROM tokens WHERE expires_at <= ? RETURNING token_hash")
+            sqlx::query_scalar("DELETE FROM tokens WHERE expires_at <= $1 RETURNING token_hash")
                 .bind(now)
                 .fetch_all(&mut *tx)
                 .await?;
         sqlx::query(
-            "INSERT INTO tokens (token_hash, user_id, created_at, expires_at) VALUES (?, ?, ?, ?)",
+            "INSERT INTO tokens (token_hash, user_id, created_at, expires_at) VALUES ($1, $2, $3, $4)",
         )
         .bind(token_hash)
         .bind(user_id)
@@ -202,9 +208,9 @@ impl Store {
         .await?;
         // Newest first by issue time, then by insertion (rowid) for tokens of the same ms.
         let revoked: Vec<String> = sqlx::query_scalar(
-            "DELETE FROM tokens WHERE user_id = ?1 AND token_hash NOT IN \
-             (SELECT token_hash FROM tokens WHERE user_id = ?1 \
-              ORDER BY created_at DESC, rowid DESC LIMIT ?2) RETURNING token_hash",
+            "DELETE FROM tokens WHERE user_id = $1 AND token_hash NOT IN \
+             (SELECT token_hash FROM tokens WHERE user_id = $1 \
+              ORDER BY created_at DESC, rowid DESC LIMIT $2) RETURNING token_hash",
         )
         .bind(user_id)
         .bind(i64::try_from(keep).unwrap_or(i64::MAX))
@@ -217,7 +223,7 @@ impl Store {
 
     /// How many token rows user `id` has (expired ones included until purged).
     pub async fn token_rows(&self, user_id: i64) -> Result<i64, Error> {
-        sqlx::query_scalar("SELECT COUNT(*) FROM tokens WHERE user_id = ?")
+        sqlx::query_scalar("SELECT COUNT(*) FROM tokens WHERE user_id = $1")
             .bind(user_id)
             .fetch_one(self.pool())
             .await
@@ -225,7 +231,7 @@ impl Store {
 
     /// Drop every token expired at `now`; returns their hashes.
     pub async fn purge_expired_tokens(&self, now: &str) -> Result<Vec<String>, Error> {
-        sqlx::query_scalar("DELETE FROM tokens WHERE expires_at <= ? RETURNING token_hash")
+        sqlx::query_scalar("DELETE FROM tokens WHERE expires_at <= $1 RETURNING token_hash")
             .bind(now)
             .fetch_all(self.pool())
             .await
@@ -246,7 +252,7 @@ impl Store {
         let row: Option<TokenRow> = sqlx::query_as(
             "SELECT u.id, u.username, u.role, u.password_hash, t.expires_at FROM tokens t \
              JOIN users u ON u.id = t.user_id \
-             WHERE t.token_hash = ? AND t.expires_at > ? AND u.removed_at IS NULL",
+             WHERE t.token_hash = $1 AND t.expires_at > $2 AND u.removed_at IS NULL",
         )
         .bind(token_hash)
         .bind(now)
@@ -257,7 +263,7 @@ impl Store {
 
     /// Revoke a token; also drops every one expired at `now`.
     pub async fn delete_token(&self, token_hash: &str, now: &str) -> Result<(), Error> {
-        sqlx::query("DELETE FROM tokens WHERE token_hash = ? OR expires_at <= ?")
+        sqlx::query("DELETE FROM tokens WHERE token_hash = $1 OR expires_at <= $2")
             .bind(token_hash)
             .bind(now)
             .execute(self.pool())
@@ -269,14 +275,14 @@ impl Store {
 /// End a guarded change of user `id` whose statement returned `row`: none means it was refused
 /// (rolled back, with the reason); else their tokens are revoked and the change committed.
 async fn finish_change(
-    mut tx: sqlx::Transaction<'_, sqlx::Sqlite>,
+    mut tx: sqlx::Transaction<'_, sqlx::Any>,
     id: i64,
     row: Option<UserRow>,
 ) -> Result<User, ChangeError> {
     let Some(row) = row else {
         return Err(why_unchanged(&mut tx, id).await);
     };
-    sqlx::query("DELETE FROM tokens WHERE user_id = ?")
+    sqlx::query("DELETE FROM tokens WHERE user_id = $1")
         .bind(id)
         .execute(&mut *tx)
         .await?;
@@ -285,16 +291,15 @@ async fn finish_change(
 }
 
 /// Why a guarded update of user `id` touched no row: they are gone, or the last admin.
-async fn why_unchanged(tx: &mut sqlx::SqliteConnection, id: i64) -> ChangeError {
-    let active: Result<bool, Error> = sqlx::query_scalar(
-        "SELECT EXISTS (SELECT 1 FROM users WHERE id = ? AND removed_at IS NULL)",
-    )
-    .bind(id)
-    .fetch_one(tx)
-    .await;
+async fn why_unchanged(tx: &mut sqlx::AnyConnection, id: i64) -> ChangeError {
+    let active: Result<i64, Error> =
+        sqlx::query_scalar("SELECT COUNT(*) FROM users WHERE id = $1 AND removed_at IS NULL")
+            .bind(id)
+            .fetch_one(tx)
+            .await;
     match active {
-        Ok(true) => ChangeError::LastAdmin,
-        Ok(false) => ChangeError::NotFound,
+        Ok(n) if n > 0 => ChangeError::LastAdmin,
+        Ok(_) => ChangeError::NotFound,
         Err(e) => ChangeError::Store(e),
     }
 }
