@@ -10,6 +10,7 @@ use crate::device::sim::SimDevice;
 use crate::model::{HARDWARE_THETA_MAX_DEG, HARDWARE_THETA_V_MAX_DEG_S, Role};
 use crate::rt::control::{self, Clock};
 use crate::rt::supervisor::{DEFAULT_LATE_MAX_PER_WINDOW, SupervisorLimits, TimingLimits};
+use crate::session::node::{self, Node};
 use crate::session::{Robot, recorder};
 use crate::store::Store;
 use crate::store::audit_queue::{self, AuditQueue};
@@ -30,9 +31,23 @@ pub const SIM_SEED: u64 = 2026;
 /// How `serve` runs.
 #[derive(clap::Args, Debug, Clone)]
 pub struct ServeArgs {
-    /// SQLite database file (created and migrated if needed).
+    /// The database: a SQLite file (created and migrated if needed), or a PostgreSQL URL
+    /// (`postgres://USER:PASSWORD@HOST/DB`, `?host=/socket/dir`) that several nodes share.
     #[arg(long, env = "CARPAL_DB", default_value = "carpal.db")]
     pub db: PathBuf,
+    /// The robot this node drives, by name (1-64 of A-Z a-z 0-9 - _ .): sessions are
+    /// scheduled for a robot, and only its node starts them.
+    #[arg(long, env = "CARPAL_ROBOT", default_value = "robot-1")]
+    pub robot: String,
+    /// Where this node's API answers for other nodes and browsers (default: the address it
+    /// listens on, `http://ADDR`).
+    #[arg(long, env = "CARPAL_ADVERTISE")]
+    pub advertise: Option<String>,
+    /// Another robot's node counts as gone, and its running record `interrupted`, once its
+    /// heartbeat is this old (s; PostgreSQL).
+    #[arg(long, env = "CARPAL_HEARTBEAT_LAPSE_S", default_value_t = 15,
+          value_parser = clap::value_parser!(u64).range(3..=600))]
+    pub heartbeat_lapse_s: u64,
     /// Address to listen on (port 0 picks a free port).
     #[arg(long, env = "CARPAL_BIND", default_value = "127.0.0.1:8080")]
     pub bind: String,
@@ -185,13 +200,21 @@ pub async fn serve(args: ServeArgs) -> Result<(), String> {
     };
     // The database first: its lock says whether another server runs on it, before this one
     // touches the device or the data.
+    if !crate::session::node::valid_robot_name(&args.robot) {
+        return Err(format!(
+            "--robot {:?}: a robot's name is 1-64 of A-Z a-z 0-9 - _ .",
+            args.robot
+        ));
+    }
     let store = Store::open(&args.db)
         .await?
         .with_min_free_mib(args.min_free_mib);
+    // One node per robot: before this node touches the robot's records or the device.
+    let _robot_lock = store.hold_robot(&args.robot).await?;
     let device = open_device(&args)?;
     let kind = device.kind();
     let cut = store
-        .interrupt_running()
+        .interrupt_running(&args.robot)
         .await
         .map_err(|e| format!("cannot read the database: {e}"))?;
     if !cut.is_empty() {
@@ -223,7 +246,24 @@ pub async fn serve(args: ServeArgs) -> Result<(), String> {
     let recorder = tokio::spawn(recorder::run(robot.clone(), store.clone(), inputs));
     let (shutdown_tx, shutdown) = tokio::sync::watch::channel(false);
     let audits = AuditQueue::start(store.clone());
+    let listener = tokio::net::TcpListener::bind(&args.bind)
+        .await
+        .map_err(|e| format!("cannot listen on {}: {e}", args.bind))?;
+    let addr = listener
+        .local_addr()
+        .map_err(|e| format!("cannot read the bound address: {e}"))?;
+    let url = args
+        .advertise
+        .clone()
+        .unwrap_or_else(|| format!("http://{addr}"));
+    let node = Arc::new(Node::new(&args.robot, &url, args.heartbeat_lapse_s)?);
+    store
+        .register_robot(&node.robot, &node.id, &node.url)
+        .await
+        .map_err(|e| format!("cannot register robot {}: {e}", node.robot))?;
+    tokio::spawn(node::heartbeat(node.clone(), store.clone(), robot.clone()));
     let state = AppState {
+        node,
         store: store.clone(),
         robot: robot.clone(),
         limiter: Arc::new(auth::LoginLimiter::new(args.logins_per_minute)),
@@ -239,12 +279,6 @@ pub async fn serve(args: ServeArgs) -> Result<(), String> {
         store.clone(),
         state.tokens.clone(),
     ));
-    let listener = tokio::net::TcpListener::bind(&args.bind)
-        .await
-        .map_err(|e| format!("cannot listen on {}: {e}", args.bind))?;
-    let addr = listener
-        .local_addr()
-        .map_err(|e| format!("cannot read the bound address: {e}"))?;
     println!("listening on http://{addr}");
     let _ = std::io::stdout().flush();
 

@@ -14,6 +14,7 @@ mod notes;
 mod outcomes;
 mod range;
 mod report;
+mod robots;
 mod same_origin;
 mod sessions;
 mod storage;

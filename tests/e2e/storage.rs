@@ -59,13 +59,20 @@ fn a_second_server_on_one_database_is_refused_and_the_first_session_runs_on() {
     let lines: Vec<&str> = err.lines().collect();
     assert_eq!(lines.len(), 1, "one line: {err}");
     assert!(lines[0].starts_with("error: "), "{err}");
-    let lock = if postgres().is_some() {
-        "advisory lock"
+    if postgres().is_some() {
+        // On PostgreSQL the lock is the robot's: both servers drive `robot-1`.
+        assert!(
+            lines[0].contains("robot robot-1 is driven by another carpal node"),
+            "{err}"
+        );
+        assert!(
+            lines[0].contains(&app.base),
+            "names the holder's node: {err}"
+        );
     } else {
-        "carpal.db.lock"
-    };
-    assert!(lines[0].contains(lock), "names the lock: {err}");
-    assert!(lines[0].contains("another carpal server"), "{err}");
+        assert!(lines[0].contains("carpal.db.lock"), "names the lock: {err}");
+        assert!(lines[0].contains("another carpal server"), "{err}");
+    }
 
     // The first server's session was not touched: still running, and ends as it should.
     let s = app.get(&format!("/sessions/{id}"), Some(&t)).expect(200);

@@ -91,6 +91,9 @@ pub struct NewAssessment {
     pub margin_deg: Option<f64>,
     /// Active ROM: how long the patient has (s, in (0, 600]; default 20).
     pub active_duration_s: Option<f64>,
+    /// On which robot (`GET /robots`): the robot of the node asked, which runs it now; may be
+    /// left out when there is one.
+    pub robot: Option<String>,
 }
 
 /// An assessment's record.
@@ -101,6 +104,8 @@ pub struct Assessment {
     pub id: i64,
     /// Whose.
     pub patient_id: i64,
+    /// On which robot (`null` for a record from before robots were named).
+    pub robot: Option<String>,
     /// Which assessment.
     pub kind: Kind,
     /// `running`, then `completed`, `stopped` (a stop or an e-stop; see `reason`), `faulted`
@@ -137,6 +142,7 @@ impl From<Session> for Assessment {
         Assessment {
             id: s.id,
             patient_id: s.patient_id,
+            robot: s.robot,
             kind: s.kind,
             status: s.status,
             reason: s.reason,
@@ -305,6 +311,20 @@ pub async fn create(
 ) -> ApiResult<(StatusCode, Json<Assessment>)> {
     let patient = find_patient(&state, id).await?;
     let which = body.kind;
+    let robot = super::robots::resolve(&state, body.robot.as_deref(), "robot").await?;
+    if robot != state.node.robot {
+        let at = state
+            .store
+            .robot(&robot)
+            .await?
+            .map(|r| r.url)
+            .unwrap_or_default();
+        return Err(ApiError::Conflict(format!(
+            "an assessment runs at once on its robot: ask robot {robot}'s node ({at}); this \
+             node drives {}",
+            state.node.robot
+        )));
+    }
     let cfg = config(&state, &patient, body).await?;
     if state.robot.status().session_id.is_some() {
         return Err(ApiError::Conflict(
@@ -349,6 +369,7 @@ pub async fn create(
         .create_assessment(
             &NewSession {
                 patient_id: patient.id,
+                robot,
                 trajectory: serde_json::Value::Null,
                 exercises: None,
                 controller: gains.kind().name().to_owned(),
@@ -476,6 +497,13 @@ pub async fn stop(
         return Err(ApiError::Conflict(format!(
             "assessment {id} is {}, not running",
             a.status.as_str()
+        )));
+    }
+    if let Some(r) = a.robot.as_deref().filter(|r| *r != state.node.robot) {
+        return Err(ApiError::Conflict(format!(
+            "assessment {id} runs on robot {r}: stop it at that robot's node (GET /robots); \
+             this node drives {}",
+            state.node.robot
         )));
     }
     super::sessions::stop_running(&state, me.user.id, id, &format!("assessment:{id}")).await?;

@@ -36,6 +36,9 @@ async fn state(logins_per_minute: u32) -> (AppState, tempfile::TempDir) {
     };
     let (robot, _inputs) = Robot::new(h, "sim", "virtual");
     let state = AppState {
+        node: Arc::new(
+            crate::session::node::Node::new("robot-1", "http://127.0.0.1:0", 15).unwrap(),
+        ),
         audits: crate::store::audit_queue::AuditQueue::start(store.clone()),
         store,
         robot,

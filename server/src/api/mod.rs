@@ -15,6 +15,7 @@ pub mod lab;
 pub mod live;
 pub mod patients;
 pub mod permissions;
+pub mod robots;
 pub mod schemas;
 pub mod sessions;
 pub mod throttle;
@@ -44,6 +45,8 @@ pub const BODY_LIMIT: usize = 64 * 1024;
 /// What every handler can reach.
 #[derive(Clone)]
 pub struct AppState {
+    /// This node and the robot it drives.
+    pub node: Arc<crate::session::node::Node>,
     /// The database.
     pub store: Store,
     /// The robot.
@@ -133,6 +136,7 @@ pub fn api() -> (Router<AppState>, serde_json::Value) {
         .routes(routes!(sessions::samples_csv))
         .routes(routes!(sessions::samples_decimated))
         .routes(routes!(sessions::notes))
+        .routes(routes!(robots::robots))
         .routes(routes!(device::device))
         .routes(routes!(device::estop))
         .routes(routes!(device::reset))

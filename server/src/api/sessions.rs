@@ -100,6 +100,8 @@ pub struct NewSession {
     pub bounds: Option<SessionBounds>,
     /// When (RFC 3339; default now). More than 5 minutes in the past is refused.
     pub scheduled_for: Option<String>,
+    /// For which robot (`GET /robots`); may be left out when there is one.
+    pub robot: Option<String>,
 }
 
 fn parse_time(what: &str, s: &str) -> ApiResult<String> {
@@ -228,16 +230,19 @@ async fn store_session(
     patient_id: i64,
     c: Checked,
     scheduled_for: Option<&str>,
+    robot: Option<&str>,
     by: i64,
 ) -> ApiResult<Session> {
     let scheduled_for = match scheduled_for {
         Some(s) => schedule_time(s)?,
         None => crate::store::now(),
     };
+    let robot = super::robots::resolve(state, robot, "robot").await?;
     let mut s = state
         .store
         .create_session(&StoredSession {
             patient_id,
+            robot,
             trajectory: c.trajectory,
             exercises: c.exercises,
             controller: c.controller,
@@ -276,6 +281,7 @@ pub async fn create(
         patient.id,
         checked,
         body.scheduled_for.as_deref(),
+        body.robot.as_deref(),
         me.user.id,
     )
     .await?;
@@ -288,6 +294,8 @@ pub async fn create(
 pub struct Repeat {
     /// When (RFC 3339; default now). More than 5 minutes in the past is refused.
     pub scheduled_for: Option<String>,
+    /// For which robot (default: the robot of the session repeated).
+    pub robot: Option<String>,
 }
 
 /// Schedule a session like session `id`: its exercises planned again in the patient's current
@@ -339,6 +347,7 @@ pub async fn repeat(
         patient.id,
         checked,
         body.scheduled_for.as_deref(),
+        body.robot.as_deref().or(old.robot.as_deref()),
         me.user.id,
     )
     .await?;
@@ -514,6 +523,7 @@ pub async fn start(
     if s.status != Status::Scheduled {
         return Err(not_in(&s, "scheduled"));
     }
+    super::robots::here(&state, &s, "starts").await?;
     let patient = find_patient(&state, s.patient_id).await?;
     // Accepted at scheduling, so these parse; a failure here is a stored record gone bad.
     let trajectory = plan::trajectory(&s.trajectory).map_err(ApiError::Internal)?;
@@ -609,11 +619,7 @@ impl Launch {
         metrics: Option<carpal_control::metrics::MetricsConfig>,
     ) -> ApiResult<bool> {
         let id = self.id;
-        if !state
-            .store
-            .transition(id, Status::Scheduled, Status::Running)
-            .await?
-        {
+        if !state.store.claim(id, &state.node.robot).await? {
             return Ok(false);
         }
         if let Err(why) = state.robot.start(run, metrics).await {
@@ -651,6 +657,7 @@ pub async fn stop(
     if s.status != Status::Running {
         return Err(not_in(&s, "running"));
     }
+    super::robots::here(&state, &s, "stops").await?;
     stop_running(&state, me.user.id, id, &format!("session:{id}")).await?;
     Ok(Json(find(&state, id).await?))
 }

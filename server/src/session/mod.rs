@@ -4,6 +4,7 @@
 
 pub mod decimate;
 pub mod exercise;
+pub mod node;
 pub mod outcomes;
 pub mod plan;
 pub mod recorder;

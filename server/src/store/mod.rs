@@ -11,16 +11,17 @@ pub mod audit_queue;
 pub mod compact;
 pub mod lock;
 pub mod patients;
+pub mod robots;
 pub mod samples;
 pub mod sessions;
 pub mod space;
 pub mod users;
 
 use sqlx::any::{AnyConnectOptions, AnyPoolOptions};
-use sqlx::{AnyConnection, AnyPool, Connection, Executor};
+use sqlx::{AnyPool, Executor};
 use std::path::{Path, PathBuf};
 use std::str::FromStr;
-use std::sync::{Arc, Mutex};
+use std::sync::Arc;
 
 /// A storage error. The message is for the server's log, never for a client.
 pub type Error = sqlx::Error;
@@ -37,24 +38,17 @@ pub enum Backend {
 pub struct Store {
     pool: AnyPool,
     backend: Backend,
-    /// One server per database: held while any clone of the store lives.
-    _lock: Option<Arc<Lock>>,
+    /// One server per SQLite file: held while any clone of the store lives.
+    _lock: Option<Arc<lock::DbLock>>,
     /// The SQLite database file (`None` in memory and on PostgreSQL).
     file: Option<PathBuf>,
     /// Bytes kept free beyond what a session needs ([`space`]).
     min_free: u64,
 }
 
-/// What keeps a second server off the database: a lock file beside a SQLite file, or a
-/// session-level advisory lock held by one connection of its own on PostgreSQL.
-enum Lock {
-    File(#[allow(dead_code)] lock::DbLock),
-    Postgres(#[allow(dead_code)] Mutex<AnyConnection>),
-}
-
-/// The key of the PostgreSQL advisory lock that one server holds on its database
-/// (`pg_try_advisory_lock`): "carpal" in ASCII.
-pub const PG_LOCK_KEY: i64 = 0x6361_7270_616c;
+/// The PostgreSQL advisory lock a read-then-write transaction holds ([`Store::write`]):
+/// "carpalw" in ASCII.
+const WRITE_LOCK_KEY: i64 = 0x0063_6172_7061_6c77;
 
 /// Where `--db` points.
 #[derive(Debug, PartialEq)]
@@ -166,41 +160,6 @@ pub fn is_unique_violation(e: &Error) -> bool {
         .is_some_and(|d| d.is_unique_violation())
 }
 
-/// One connection of its own holding the database's advisory lock, or why not.
-async fn postgres_lock(opts: &AnyConnectOptions, name: &str) -> Result<AnyConnection, String> {
-    let mut conn = AnyConnection::connect_with(opts)
-        .await
-        .map_err(|e| format!("cannot open the database {name}: {e}"))?;
-    // The boolean read as a number: the `Any` driver reads no PostgreSQL boolean as one.
-    let held: i64 =
-        sqlx::query_scalar("SELECT CASE WHEN pg_try_advisory_lock($1) THEN 1 ELSE 0 END")
-            .bind(PG_LOCK_KEY)
-            .fetch_one(&mut conn)
-            .await
-            .map_err(|e| format!("cannot lock the database {name}: {e}"))?;
-    if held == 0 {
-        let pid: Option<i64> = sqlx::query_scalar(
-            "SELECT CAST(pid AS BIGINT) FROM pg_locks WHERE locktype = 'advisory' \
-             AND granted AND database = (SELECT oid FROM pg_database \
-                                         WHERE datname = current_database()) \
-             AND (CAST(classid AS BIGINT) << 32) + CAST(objid AS BIGINT) = $1 LIMIT 1",
-        )
-        .bind(PG_LOCK_KEY)
-        .fetch_optional(&mut conn)
-        .await
-        .ok()
-        .flatten();
-        return Err(format!(
-            "the database {name} is in use by another carpal server (its advisory lock \
-             {PG_LOCK_KEY} is held{}); one server per database until robots are registered \
-             (issue 15)",
-            pid.map(|p| format!(" by PostgreSQL backend process {p}"))
-                .unwrap_or_default()
-        ));
-    }
-    Ok(conn)
-}
-
 impl Store {
     /// A store on a fresh database in a temporary folder, which lives as long as the second
     /// value (for tests).
@@ -213,8 +172,9 @@ impl Store {
         (s, dir)
     }
 
-    /// Open (creating if needed) the database `--db` names (see [`target`]), take its
-    /// one-server lock ([`lock`], or an advisory lock on PostgreSQL), and apply the migrations.
+    /// Open (creating if needed) the database `--db` names (see [`target`]), take a SQLite
+    /// file's one-server lock ([`lock`]; on PostgreSQL each node holds its robot instead,
+    /// [`Store::hold_robot`]), and apply the migrations.
     pub async fn open(path: &Path) -> Result<Store, String> {
         sqlx::any::install_default_drivers();
         let target = target(path)?;
@@ -226,16 +186,7 @@ impl Store {
         let opts = AnyConnectOptions::from_str(url)
             .map_err(|e| format!("bad database URL {name}: {e}"))?;
         // Before anything reads or writes the database.
-        let lock = match backend {
-            Backend::Sqlite => file
-                .as_deref()
-                .map(lock::DbLock::acquire)
-                .transpose()?
-                .map(Lock::File),
-            Backend::Postgres => Some(Lock::Postgres(Mutex::new(
-                postgres_lock(&opts, &name).await?,
-            ))),
-        };
+        let lock = file.as_deref().map(lock::DbLock::acquire).transpose()?;
         let pool = AnyPoolOptions::new()
             .max_connections(match (backend, &file) {
                 (Backend::Sqlite, Some(_)) => 4,
@@ -345,7 +296,7 @@ impl Store {
             Backend::Postgres => {
                 let mut tx = self.pool.begin().await?;
                 sqlx::query("SELECT pg_advisory_xact_lock($1)")
-                    .bind(PG_LOCK_KEY + 1)
+                    .bind(WRITE_LOCK_KEY)
                     .execute(&mut *tx)
                     .await?;
                 Ok(tx)

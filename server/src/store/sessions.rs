@@ -12,6 +12,9 @@ pub struct Session {
     pub id: i64,
     /// Whose session.
     pub patient_id: i64,
+    /// The robot it is for (`GET /robots`); `null` for a record made before robots were named,
+    /// which belongs to the database's one robot.
+    pub robot: Option<String>,
     /// The trajectory: a catalogue name or a trajectory object; null for an assessment (its
     /// program is in `assessment`).
     #[schema(value_type = Option<Object>)]
@@ -115,6 +118,8 @@ pub struct SessionNotes {
 pub struct NewSession {
     /// Whose.
     pub patient_id: i64,
+    /// For which robot.
+    pub robot: String,
     /// Trajectory spec.
     pub trajectory: serde_json::Value,
     /// The exercises it is made from, as planned.
@@ -176,6 +181,7 @@ pub struct Filter {
 struct Row {
     id: i64,
     patient_id: i64,
+    robot: Option<String>,
     trajectory: String,
     exercises: Option<String>,
     controller: String,
@@ -212,6 +218,7 @@ impl TryFrom<Row> for Session {
         Ok(Session {
             id: r.id,
             patient_id: r.patient_id,
+            robot: r.robot,
             trajectory: decode(&r.trajectory)?,
             exercises: r.exercises.as_deref().map(decode).transpose()?,
             controller: r.controller,
@@ -264,7 +271,7 @@ impl Session {
     }
 }
 
-const COLUMNS: &str = "id, patient_id, trajectory, exercises, controller, params, duration_s, bounds, \
+const COLUMNS: &str = "id, patient_id, robot, trajectory, exercises, controller, params, duration_s, bounds, \
     scheduled_for, status, reason, created_by, created_at, started_at, ended_at, metrics, \
     outcomes, timing, samples, dropped_samples, kind, assessment, result, accepted_at, accepted_by, \
     notes";
@@ -274,8 +281,9 @@ impl Store {
     pub async fn create_session(&self, s: &NewSession) -> Result<Session, Error> {
         let row: Row = sqlx::query_as(&format!(
             "INSERT INTO sessions (patient_id, trajectory, exercises, controller, params, \
-             duration_s, bounds, scheduled_for, status, created_by, created_at) \
-             VALUES ($1, $2, $3, $4, $5, $6, $7, $8, 'scheduled', $9, $10) RETURNING {COLUMNS}"
+             duration_s, bounds, scheduled_for, status, created_by, created_at, robot) \
+             VALUES ($1, $2, $3, $4, $5, $6, $7, $8, 'scheduled', $9, $10, $11) \
+             RETURNING {COLUMNS}"
         ))
         .bind(s.patient_id)
         .bind(json(&s.trajectory))
@@ -287,6 +295,7 @@ impl Store {
         .bind(&s.scheduled_for)
         .bind(s.created_by)
         .bind(now())
+        .bind(&s.robot)
         .fetch_one(self.pool())
         .await?;
         row.try_into()
@@ -302,8 +311,9 @@ impl Store {
     ) -> Result<Session, Error> {
         let row: Row = sqlx::query_as(&format!(
             "INSERT INTO sessions (patient_id, trajectory, controller, params, duration_s, bounds, \
-             scheduled_for, status, created_by, created_at, kind, assessment) \
-             VALUES ($1, $2, $3, $4, $5, $6, $7, 'scheduled', $8, $9, $10, $11) RETURNING {COLUMNS}"
+             scheduled_for, status, created_by, created_at, kind, assessment, robot) \
+             VALUES ($1, $2, $3, $4, $5, $6, $7, 'scheduled', $8, $9, $10, $11, $12) \
+             RETURNING {COLUMNS}"
         ))
         .bind(a.patient_id)
         .bind(json(&a.trajectory))
@@ -316,6 +326,7 @@ impl Store {
         .bind(now())
         .bind(kind.as_str())
         .bind(json(config))
+        .bind(&a.robot)
         .fetch_one(self.pool())
         .await?;
         row.try_into()
@@ -447,6 +458,23 @@ impl Store {
         Ok(n == 1)
     }
 
+    /// Claim `scheduled` record `id` for robot `robot` (`running`, started now): only if it is
+    /// for that robot (or for no robot named, a record from before robots were), so that no
+    /// other robot's node can start it and no second request either. `false`: not claimed.
+    pub async fn claim(&self, id: i64, robot: &str) -> Result<bool, Error> {
+        let n = sqlx::query(
+            "UPDATE sessions SET status = 'running', started_at = $1, robot = $2 \
+             WHERE id = $3 AND status = 'scheduled' AND (robot IS NULL OR robot = $2)",
+        )
+        .bind(now())
+        .bind(robot)
+        .bind(id)
+        .execute(self.pool())
+        .await?
+        .rows_affected();
+        Ok(n == 1)
+    }
+
     /// Record how a running session ended; false (nothing changed) unless it was still
     /// `running`: an end never overwrites a state another path has set (an `interrupted` from
     /// a start-up repair must not flip back to `completed`).
@@ -490,25 +518,43 @@ impl Store {
         Ok(n == 1)
     }
 
-    /// At start-up: every session still `running` was cut off by a crash (or its end never
-    /// reached the database). Mark them `interrupted` (their sample chunks stay; the samples
-    /// missing between the first period and the last stored one are counted as dropped) and
-    /// return their ids.
-    pub async fn interrupt_running(&self) -> Result<Vec<i64>, Error> {
-        let ids: Vec<i64> = sqlx::query_scalar(
-            "UPDATE sessions SET status = 'interrupted', \
-             reason = 'the server stopped while the session ran', ended_at = $1, \
+    /// Mark `interrupted` every record still `running` on robot `robot` (or on no robot
+    /// named): its node is starting, so whatever ran there before was cut off. Returns the ids.
+    pub async fn interrupt_running(&self, robot: &str) -> Result<Vec<i64>, Error> {
+        self.interrupt_where(
+            "(robot IS NULL OR robot = $2)",
+            "the server stopped while the session ran",
+            robot,
+            "",
+        )
+        .await
+    }
+
+    /// Mark `interrupted`, for `reason`, every `running` record that `filter` (over `$2` =
+    /// `robot`, `$3` = `cutoff`) picks, with the samples its chunks hold and the periods
+    /// missing between them. Returns the ids. (`$3 = $3` keeps `$3` in the text when `filter`
+    /// does not use it: SQLite counts a statement's parameters from its text.)
+    pub(super) async fn interrupt_where(
+        &self,
+        filter: &str,
+        reason: &str,
+        robot: &str,
+        cutoff: &str,
+    ) -> Result<Vec<i64>, Error> {
+        sqlx::query_scalar(&format!(
+            "UPDATE sessions SET status = 'interrupted', reason = $4, ended_at = $1, \
              samples = (SELECT CAST(COALESCE(SUM(n), 0) AS BIGINT) FROM sample_chunks c \
                         WHERE c.session_id = sessions.id), \
              dropped_samples = (SELECT CAST(COALESCE(MAX(k0 + n) - SUM(n), 0) AS BIGINT) \
-                                FROM sample_chunks c \
-                                WHERE c.session_id = sessions.id) \
-             WHERE status = 'running' RETURNING id",
-        )
+                                FROM sample_chunks c WHERE c.session_id = sessions.id) \
+             WHERE status = 'running' AND {filter} AND $3 = $3 RETURNING id"
+        ))
         .bind(now())
+        .bind(robot)
+        .bind(cutoff)
+        .bind(reason)
         .fetch_all(self.pool())
-        .await?;
-        Ok(ids)
+        .await
     }
 }
 
@@ -544,7 +590,7 @@ mod tests {
     async fn an_interrupted_session_never_flips_back_to_completed() {
         let (s, _dir) = Store::temporary().await;
         let id = running_session(&s).await;
-        assert_eq!(s.interrupt_running().await.unwrap(), vec![id]);
+        assert_eq!(s.interrupt_running("robot-1").await.unwrap(), vec![id]);
         let late_end = Finish {
             status: Status::Completed,
             reason: None,

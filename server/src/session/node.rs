@@ -1,0 +1,119 @@
+//! This node and its robot (issue 15): the robot's name, the node's id and where its API
+//! answers, registered in the shared database at start; a heartbeat every second with the
+//! robot's state and running record; and, on PostgreSQL, the watch over the other robots'
+//! heartbeats that marks a dead node's running record `interrupted`.
+
+use super::{Robot, recorder};
+use crate::store::{Backend, Store};
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+/// How often the heartbeat is written.
+pub const HEARTBEAT: Duration = Duration::from_secs(1);
+
+/// This node.
+#[derive(Clone, Debug)]
+pub struct Node {
+    /// The robot it drives (`--robot`).
+    pub robot: String,
+    /// A random id of this process, so a row written by an earlier process of the same robot
+    /// is told apart.
+    pub id: String,
+    /// Where its API answers (`--advertise`, default the address it listens on).
+    pub url: String,
+    /// How old another robot's heartbeat may be before its node counts as gone (s).
+    pub lapse_s: u64,
+}
+
+impl Node {
+    /// A node for `robot` at `url` with a fresh random id.
+    pub fn new(robot: &str, url: &str, lapse_s: u64) -> Result<Node, String> {
+        let mut b = [0u8; 8];
+        getrandom::fill(&mut b).map_err(|e| format!("no randomness: {e}"))?;
+        Ok(Node {
+            robot: robot.to_owned(),
+            id: hex::encode(b),
+            url: url.trim_end_matches('/').to_owned(),
+            lapse_s,
+        })
+    }
+}
+
+/// Whether a robot name is one: 1-64 of `A-Z a-z 0-9 - _ .`.
+pub fn valid_robot_name(name: &str) -> bool {
+    (1..=64).contains(&name.len())
+        && name
+            .bytes()
+            .all(|b| b.is_ascii_alphanumeric() || b"-_.".contains(&b))
+}
+
+/// Write the heartbeat every second until the process ends. When the row names another node
+/// (this node lost its robot: its lock connection died and another node took it) or the
+/// database has taken no heartbeat for [`LOST_AFTER`], the robot is e-stopped: other nodes may
+/// count it gone and mark its record interrupted. On PostgreSQL each beat also marks
+/// `interrupted` the running records of robots whose heartbeat lapsed.
+pub async fn heartbeat(node: Arc<Node>, store: Store, robot: Arc<Robot>) {
+    let mut tick = tokio::time::interval(HEARTBEAT);
+    tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
+    let mut last_ok = Instant::now();
+    let mut stopped_for_loss = false;
+    loop {
+        tick.tick().await;
+        let st = robot.status();
+        match store
+            .heartbeat(&node.robot, &node.id, st.state.as_str(), st.session_id)
+            .await
+        {
+            Ok(true) => {
+                last_ok = Instant::now();
+                stopped_for_loss = false;
+            }
+            Ok(false) => {
+                if !stopped_for_loss {
+                    tracing::error!(
+                        robot = node.robot,
+                        "another node has taken this robot over: e-stop"
+                    );
+                    let _ = robot.estop().await;
+                    stopped_for_loss = true;
+                }
+            }
+            Err(e) => {
+                tracing::warn!("heartbeat not written: {e}");
+                if last_ok.elapsed() >= LOST_AFTER && st.session_id.is_some() {
+                    tracing::error!(
+                        "no heartbeat written for {:?}: e-stop, other nodes may count this \
+                         robot gone",
+                        last_ok.elapsed()
+                    );
+                    let _ = robot.estop().await;
+                }
+            }
+        }
+        if store.backend() == Backend::Postgres {
+            sweep(&node, &store).await;
+        }
+    }
+}
+
+/// After this long without a heartbeat written, the node e-stops its robot's running record
+/// (less than the default lapse, 15 s, so it stops before another node marks it gone).
+pub const LOST_AFTER: Duration = Duration::from_secs(10);
+
+/// Mark `interrupted` the running records of other robots whose heartbeat is older than the
+/// lapse, and compute their metrics from the chunks they kept.
+async fn sweep(node: &Node, store: &Store) {
+    let cutoff = crate::store::format_time(
+        time::OffsetDateTime::now_utc() - time::Duration::seconds(node.lapse_s as i64),
+    );
+    match store.interrupt_lapsed(&node.robot, &cutoff).await {
+        Ok(ids) if !ids.is_empty() => {
+            tracing::warn!(
+                "records of robots whose node stopped answering, now interrupted: {ids:?}"
+            );
+            tokio::spawn(recorder::complete_interrupted(store.clone(), ids));
+        }
+        Ok(_) => {}
+        Err(e) => tracing::warn!("cannot check the other robots' heartbeats: {e}"),
+    }
+}
