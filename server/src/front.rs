@@ -163,9 +163,16 @@ impl<T> Drop for Abort<T> {
     }
 }
 
-/// Whether `req` is the e-stop, served on the front thread.
+/// Whether `req` is an e-stop, served on the front thread: this robot's, or any robot's by
+/// name (`/api/v1/robots/{name}/estop`, relayed to another robot's node from here).
 fn is_estop<B>(req: &Request<B>) -> bool {
-    req.method() == Method::POST && req.uri().path() == ESTOP_PATH
+    let path = req.uri().path();
+    req.method() == Method::POST
+        && (path == ESTOP_PATH
+            || path
+                .strip_prefix("/api/v1/robots/")
+                .and_then(|rest| rest.strip_suffix("/estop"))
+                .is_some_and(|name| !name.is_empty() && !name.contains('/')))
 }
 
 async fn connection(

@@ -221,3 +221,51 @@ fn a_node_killed_mid_session_is_interrupted_when_its_heartbeat_lapses_and_the_ot
     let s = a2.get(&format!("/sessions/{on_a}"), Some(&ta2)).expect(200);
     assert_eq!(s["status"], "interrupted", "{s}");
 }
+
+#[test]
+fn an_estop_sent_to_any_node_reaches_the_robots_node() {
+    // This node's robot by name: as POST /estop.
+    let app = spawn_app();
+    let t = app.admin();
+    let e = app
+        .post("/robots/robot-1/estop", Some(&t), &Value::Null)
+        .expect(200);
+    assert_eq!(e["device"]["state"], "estop", "{e}");
+    app.post("/robots/robot-9/estop", Some(&t), &Value::Null)
+        .problem(404);
+    app.post("/robots/robot-1/estop", None, &Value::Null)
+        .problem(401);
+    if !shared_database("an_estop_sent_to_any_node_reaches_the_robots_node") {
+        return;
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let db = dir.path().join("clinic.db");
+    let mut a = spawn_on(&db, &["--robot", "robot-a"]);
+    let b = spawn_on(&db, &["--robot", "robot-b"]);
+    let (ta, tb) = (a.admin(), b.admin());
+    let p = a.patient(&ta, "P-704");
+    let id = session_for(&a, &ta, p, 1800.0, "robot-a");
+    a.post(&format!("/sessions/{id}/start"), Some(&ta), &Value::Null)
+        .expect(200);
+    // Sent to robot-b's node, with robot-b's node's token: robot-a's node answers.
+    let r = b.post("/robots/robot-a/estop", Some(&tb), &Value::Null);
+    let e = r.expect(200);
+    assert_eq!(e["device"]["state"], "estop", "robot-a's device: {e}");
+    assert_eq!(e["device"]["session_id"], Value::Null, "{e}");
+    let s = a.wait_session(&ta, id, |s| s["status"] != "running");
+    assert_eq!(
+        (s["status"].clone(), s["reason"].clone()),
+        (json!("stopped"), json!("e-stop"))
+    );
+    assert_eq!(a.get("/device", Some(&ta)).expect(200)["state"], "estop");
+    assert_eq!(b.get("/device", Some(&tb)).expect(200)["state"], "idle");
+    // Without credentials the relay carries none, and robot-a's node refuses.
+    b.post("/robots/robot-a/estop", None, &Value::Null)
+        .problem(401);
+    // A node that does not answer: 502, saying the robot may still move.
+    a.signal_and_wait(libc::SIGKILL);
+    let why = b
+        .post("/robots/robot-a/estop", Some(&tb), &Value::Null)
+        .problem(502);
+    assert!(why.contains("may still be moving"), "{why}");
+}

@@ -54,6 +54,8 @@ pub enum ApiError {
     RateLimited,
     /// 500: logged, never detailed to the client.
     Internal(String),
+    /// 502: another node, asked on the caller's behalf, did not answer.
+    BadGateway(String),
     /// 503.
     Unavailable(String),
     /// 507: too little free space for the database to record what was asked.
@@ -132,6 +134,12 @@ impl ApiError {
                 "internal",
                 "Internal error",
                 "the server could not complete the request; it has been logged".into(),
+            ),
+            BadGateway(d) => (
+                StatusCode::BAD_GATEWAY,
+                "bad-gateway",
+                "Another node did not answer",
+                d.clone(),
             ),
             Unavailable(d) => (
                 StatusCode::SERVICE_UNAVAILABLE,

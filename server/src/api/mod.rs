@@ -15,6 +15,7 @@ pub mod lab;
 pub mod live;
 pub mod patients;
 pub mod permissions;
+pub mod relay;
 pub mod robots;
 pub mod schemas;
 pub mod sessions;
@@ -137,6 +138,7 @@ pub fn api() -> (Router<AppState>, serde_json::Value) {
         .routes(routes!(sessions::samples_decimated))
         .routes(routes!(sessions::notes))
         .routes(routes!(robots::robots))
+        .routes(routes!(robots::estop))
         .routes(routes!(device::device))
         .routes(routes!(device::estop))
         .routes(routes!(device::reset))

@@ -7,7 +7,9 @@ use super::error::{ApiError, ApiResult, Problem};
 use crate::store::robots::RobotRow;
 use crate::store::sessions::Session;
 use axum::Json;
-use axum::extract::State;
+use axum::extract::{Path, State};
+use axum::http::{HeaderMap, HeaderValue, header};
+use axum::response::{IntoResponse, Response};
 use serde::Serialize;
 use utoipa::ToSchema;
 
@@ -130,4 +132,61 @@ pub async fn here(state: &AppState, s: &Session, doing: &str) -> ApiResult<()> {
         }
         _ => Ok(()),
     }
+}
+
+/// E-stop robot `name` from any node. This node's robot stops at once, as `POST /estop`;
+/// another robot is stopped by its own node, asked here with your credentials
+/// (`POST {node_url}/api/v1/estop`), and the answer is that node's (`X-Carpal-Relayed-To`
+/// names it). 502 when that node does not answer within 2 s: the robot may still be moving,
+/// use its own E-STOP.
+#[utoipa::path(post, path = "/robots/{name}/estop", tag = "robots",
+    params(("name" = String, Path, description = "The robot")),
+    responses((status = 200, body = super::device::EStopReply), (status = 401, body = Problem),
+              (status = 404, body = Problem), (status = 502, body = Problem),
+              (status = 503, body = Problem)))]
+pub async fn estop(
+    State(state): State<AppState>,
+    me: CurrentUser,
+    Path(name): Path<String>,
+    headers: HeaderMap,
+) -> ApiResult<Response> {
+    if name == state.node.robot {
+        return super::device::estop(State(state), me)
+            .await
+            .map(IntoResponse::into_response);
+    }
+    let row = state
+        .store
+        .robot(&name)
+        .await?
+        .ok_or_else(|| ApiError::NotFound(format!("no robot named {name:?}")))?;
+    let t0 = std::time::Instant::now();
+    let (status, body) = super::relay::post(&row.url, "/api/v1/estop", &headers)
+        .await
+        .map_err(|why| {
+            ApiError::BadGateway(format!(
+                "robot {name}'s node at {} did not take the e-stop: {why}. The robot may still \
+                 be moving: use its own E-STOP",
+                row.url
+            ))
+        })?;
+    tracing::info!(
+        robot = name,
+        status = status.as_u16(),
+        "e-stop relayed to {} in {:.1} ms",
+        row.url,
+        t0.elapsed().as_secs_f64() * 1e3
+    );
+    let kind = if status.is_success() {
+        "application/json"
+    } else {
+        "application/problem+json"
+    };
+    let mut res = (status, body).into_response();
+    res.headers_mut()
+        .insert(header::CONTENT_TYPE, HeaderValue::from_static(kind));
+    if let Ok(v) = HeaderValue::from_str(&row.url) {
+        res.headers_mut().insert("x-carpal-relayed-to", v);
+    }
+    Ok(res)
 }
