@@ -27,6 +27,7 @@ const ROUTES = {
   lab: () => import('./views/lab.js'),
   users: () => import('./views/users.js'),
   assessment: () => import('./views/assessment.js'),
+  robots: () => import('./views/robots.js'),
 };
 
 const NAV = [
@@ -34,6 +35,8 @@ const NAV = [
   { route: 'patients', label: 'Patients', key: 'p' },
   { route: 'setup', label: 'New session', key: 'n', needs: 'schedule' },
   { route: 'live', label: 'Live', key: 'l' },
+  // Only in a clinic of several robots (#/robots still opens with one).
+  { route: 'robots', label: 'Robots', key: 'r', clinic: true },
   { route: 'lab', label: 'Lab', key: 'c', needs: 'lab' },
   { route: 'users', label: 'Users', key: 'u', needs: 'manageUsers' },
 ];
@@ -52,7 +55,7 @@ function renderChrome() {
   who.replaceChildren(h('span.user-name', app.user.username), ' ', h(`span.role.role-${app.user.role}`, app.user.role));
   const nav = document.getElementById('nav');
   const current = parseHash().parts[0];
-  nav.replaceChildren(...NAV.filter((n) => !n.needs || can(app.user, n.needs)).map((n) =>
+  nav.replaceChildren(...NAV.filter((n) => (!n.needs || can(app.user, n.needs)) && (!n.clinic || app.robots > 1)).map((n) =>
     h('a', {
       href: `#/${n.route}`,
       'aria-current': current === n.route ? 'page' : null,
@@ -220,6 +223,7 @@ export async function signedIn(user) {
   // The login's answer names the user; GET /me adds the dashboard's settings (idle logout).
   app.user = user.idle_logout_s === undefined ? await get('/me') : user;
   idle.last = Date.now();
+  try { app.robots = (await get('/robots')).length; } catch { app.robots = 1; }
   startWorker();
   await refreshDevice();
 }

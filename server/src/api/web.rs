@@ -29,6 +29,7 @@ pub const FILES: &[(&str, &[u8])] = files![
     "js/views/login.js",
     "js/views/patients.js",
     "js/views/report.js",
+    "js/views/robots.js",
     "js/views/setup.js",
     "js/views/today.js",
     "js/views/users.js",
