@@ -591,6 +591,7 @@ test('the dashboard', { timeout: 300000 }, async (t0) => {
       ['assessment result', `/assessment/${aid}`, 'tr[data-joint="FE"]'],
       ['users', '/users', '#users tr[data-user="admin"]'],
       ['lab', '/lab', '#lab-form'],
+      ['robots', '/robots', 'tr[data-robot="robot-1"]'],
     ];
     for (const [name, route, ready] of views) {
       await open(route);
