@@ -31,20 +31,10 @@ pub struct RobotInfo {
     pub this_node: bool,
     /// Its node's last heartbeat (RFC 3339).
     pub heartbeat_at: String,
-    /// How old that heartbeat is (s).
+    /// How old that heartbeat is (s, on the database's clock).
     pub heartbeat_age_s: f64,
     /// When its node started (RFC 3339).
     pub node_started_at: String,
-}
-
-fn age_s(at: &str) -> f64 {
-    time::OffsetDateTime::parse(at, &time::format_description::well_known::Rfc3339)
-        .map(|t| {
-            (time::OffsetDateTime::now_utc() - t)
-                .as_seconds_f64()
-                .max(0.0)
-        })
-        .unwrap_or(f64::INFINITY)
 }
 
 /// Every robot on this database, by name: state, running record and patient, and its node.
@@ -59,9 +49,8 @@ pub async fn robots(
     let rows = state.store.robots().await?;
     let mine = state.robot.status();
     let mut out = Vec::with_capacity(rows.len());
-    for r in rows {
+    for (r, age) in rows {
         let this_node = r.name == state.node.robot && r.node == state.node.id;
-        let age = age_s(&r.heartbeat_at);
         let (st, session_id, patient_id) = if this_node {
             let patient = match mine.session_id {
                 Some(id) if Some(id) == r.session_id => r.patient_id,
@@ -92,7 +81,13 @@ pub async fn robots(
 /// The robot a new record is for: `named` if there is such a robot; left out, the one robot
 /// there is. A 422 on `field` otherwise.
 pub async fn resolve(state: &AppState, named: Option<&str>, field: &str) -> ApiResult<String> {
-    let robots: Vec<RobotRow> = state.store.robots().await?;
+    let robots: Vec<RobotRow> = state
+        .store
+        .robots()
+        .await?
+        .into_iter()
+        .map(|(r, _)| r)
+        .collect();
     let names = || {
         robots
             .iter()

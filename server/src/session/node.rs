@@ -48,9 +48,9 @@ pub fn valid_robot_name(name: &str) -> bool {
 }
 
 /// Write the heartbeat every second until the process ends. When the row names another node
-/// (this node lost its robot: its lock connection died and another node took it) or the
-/// database has taken no heartbeat for [`LOST_AFTER`], the robot is e-stopped: other nodes may
-/// count it gone and mark its record interrupted. On PostgreSQL each beat also marks
+/// (this node lost its robot: its lock connection died and another node took it), the
+/// database has taken no heartbeat for [`LOST_AFTER`] (other nodes may count it gone), or the
+/// running record was marked interrupted by another node, the robot is e-stopped. On PostgreSQL each beat also marks
 /// `interrupted` the running records of robots whose heartbeat lapsed.
 pub async fn heartbeat(node: Arc<Node>, store: Store, robot: Arc<Robot>) {
     let mut tick = tokio::time::interval(HEARTBEAT);
@@ -67,6 +67,18 @@ pub async fn heartbeat(node: Arc<Node>, store: Store, robot: Arc<Robot>) {
             Ok(true) => {
                 last_ok = Instant::now();
                 stopped_for_loss = false;
+                // Counted gone by another node (a heartbeat held up past the lapse): the record
+                // says interrupted while the robot moves. Stop it, so the two agree.
+                if let Some(id) = st.session_id
+                    && let Ok(Some(s)) = store.session(id).await
+                    && s.status == crate::model::Status::Interrupted
+                {
+                    tracing::error!(
+                        session = id,
+                        "another node marked this robot's running record interrupted: e-stop"
+                    );
+                    let _ = robot.estop().await;
+                }
             }
             Ok(false) => {
                 if !stopped_for_loss {
@@ -103,10 +115,7 @@ pub const LOST_AFTER: Duration = Duration::from_secs(10);
 /// Mark `interrupted` the running records of other robots whose heartbeat is older than the
 /// lapse, and compute their metrics from the chunks they kept.
 async fn sweep(node: &Node, store: &Store) {
-    let cutoff = crate::store::format_time(
-        time::OffsetDateTime::now_utc() - time::Duration::seconds(node.lapse_s as i64),
-    );
-    match store.interrupt_lapsed(&node.robot, &cutoff).await {
+    match store.interrupt_lapsed(&node.robot, node.lapse_s).await {
         Ok(ids) if !ids.is_empty() => {
             tracing::warn!(
                 "records of robots whose node stopped answering, now interrupted: {ids:?}"

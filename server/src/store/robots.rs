@@ -5,6 +5,9 @@
 //! which PostgreSQL drops when that connection ends, however the node ends. The heartbeat
 //! says whether the node still answers: when it lapses, any other node marks the robot's
 //! running record `interrupted` ([`Store::interrupt_lapsed`]).
+//!
+//! Heartbeats and their ages are read on the database's clock, not the nodes': a node whose
+//! clock is off by more than the lapse would otherwise count a live node gone.
 
 use super::{Backend, Error, Store, now};
 use sqlx::{AnyConnection, Connection};
@@ -44,7 +47,24 @@ pub struct RobotLock {
 }
 
 const COLUMNS: &str = "r.name, r.node, r.url, r.state, r.session_id, s.patient_id, r.started_at, \
-    r.heartbeat_at FROM robots r LEFT JOIN sessions s ON s.id = r.session_id";
+    r.heartbeat_at";
+const FROM: &str = "FROM robots r LEFT JOIN sessions s ON s.id = r.session_id";
+
+impl Store {
+    /// The database's clock now, in SQL, as times are stored (RFC 3339 UTC, milliseconds), less
+    /// `minus_s` seconds (an SQL expression).
+    fn db_time(&self, minus_s: &str) -> String {
+        match self.backend {
+            Backend::Sqlite => {
+                format!("strftime('%Y-%m-%dT%H:%M:%fZ', 'now', '-' || ({minus_s}) || ' seconds')")
+            }
+            Backend::Postgres => format!(
+                "to_char((clock_timestamp() - ({minus_s}) * interval '1 second') \
+                 AT TIME ZONE 'UTC', 'YYYY-MM-DD\"T\"HH24:MI:SS.MS\"Z\"')"
+            ),
+        }
+    }
+}
 
 impl Store {
     /// Take robot `name` for this node, or say who has it.
@@ -80,13 +100,14 @@ impl Store {
     /// Record that `node`, answering at `url`, now drives robot `name` (its lock held).
     pub async fn register_robot(&self, name: &str, node: &str, url: &str) -> Result<(), Error> {
         let t = now();
-        sqlx::query(
+        sqlx::query(&format!(
             "INSERT INTO robots (name, node, url, state, session_id, started_at, heartbeat_at) \
-             VALUES ($1, $2, $3, 'idle', NULL, $4, $4) \
+             VALUES ($1, $2, $3, 'idle', NULL, $4, {}) \
              ON CONFLICT (name) DO UPDATE SET node = excluded.node, url = excluded.url, \
              state = 'idle', session_id = NULL, started_at = excluded.started_at, \
              heartbeat_at = excluded.heartbeat_at",
-        )
+            self.db_time("0")
+        ))
         .bind(name)
         .bind(node)
         .bind(url)
@@ -105,11 +126,11 @@ impl Store {
         state: &str,
         session_id: Option<i64>,
     ) -> Result<bool, Error> {
-        let n = sqlx::query(
-            "UPDATE robots SET heartbeat_at = $1, state = $2, session_id = $3 \
-             WHERE name = $4 AND node = $5",
-        )
-        .bind(now())
+        let n = sqlx::query(&format!(
+            "UPDATE robots SET heartbeat_at = {}, state = $1, session_id = $2 \
+             WHERE name = $3 AND node = $4",
+            self.db_time("0")
+        ))
         .bind(state)
         .bind(session_id)
         .bind(name)
@@ -120,30 +141,145 @@ impl Store {
         Ok(n == 1)
     }
 
-    /// Every robot, by name.
-    pub async fn robots(&self) -> Result<Vec<RobotRow>, Error> {
-        sqlx::query_as(&format!("SELECT {COLUMNS} ORDER BY r.name"))
-            .fetch_all(self.pool())
-            .await
+    /// Every robot, by name, with the age of its heartbeat on the database's clock (s).
+    pub async fn robots(&self) -> Result<Vec<(RobotRow, f64)>, Error> {
+        let now: String = sqlx::query_scalar(&format!("SELECT {}", self.db_time("0")))
+            .fetch_one(self.pool())
+            .await?;
+        let rows: Vec<RobotRow> =
+            sqlx::query_as(&format!("SELECT {COLUMNS} {FROM} ORDER BY r.name"))
+                .fetch_all(self.pool())
+                .await?;
+        Ok(rows
+            .into_iter()
+            .map(|r| {
+                let age = seconds_between(&r.heartbeat_at, &now);
+                (r, age)
+            })
+            .collect())
     }
 
     /// Robot `name`.
     pub async fn robot(&self, name: &str) -> Result<Option<RobotRow>, Error> {
-        sqlx::query_as(&format!("SELECT {COLUMNS} WHERE r.name = $1"))
+        sqlx::query_as(&format!("SELECT {COLUMNS} {FROM} WHERE r.name = $1"))
             .bind(name)
             .fetch_optional(self.pool())
             .await
     }
 
     /// Mark `interrupted` every record running on a robot other than `mine` whose heartbeat is
-    /// older than `cutoff` (RFC 3339 as stored): its node stopped answering. Returns the ids.
-    pub async fn interrupt_lapsed(&self, mine: &str, cutoff: &str) -> Result<Vec<i64>, Error> {
+    /// more than `lapse_s` old on the database's clock: its node stopped answering. Returns
+    /// the ids.
+    pub async fn interrupt_lapsed(&self, mine: &str, lapse_s: u64) -> Result<Vec<i64>, Error> {
+        let filter = format!(
+            "robot <> $2 AND robot IN (SELECT name FROM robots WHERE heartbeat_at < {})",
+            self.db_time("CAST($3 AS BIGINT)")
+        );
         self.interrupt_where(
-            "robot <> $2 AND robot IN (SELECT name FROM robots WHERE heartbeat_at < $3)",
+            &filter,
             "the node driving its robot stopped answering (its heartbeat lapsed)",
             mine,
-            cutoff,
+            &lapse_s.to_string(),
         )
         .await
+    }
+}
+
+/// `to - from` in seconds, both RFC 3339 (infinite when either does not parse).
+fn seconds_between(from: &str, to: &str) -> f64 {
+    let parse =
+        |s: &str| time::OffsetDateTime::parse(s, &time::format_description::well_known::Rfc3339);
+    match (parse(from), parse(to)) {
+        (Ok(a), Ok(b)) => (b - a).as_seconds_f64().max(0.0),
+        _ => f64::INFINITY,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::model::Status;
+
+    #[tokio::test]
+    async fn a_record_is_interrupted_only_when_its_robots_heartbeat_is_older_than_the_lapse() {
+        let (s, _dir) = Store::temporary().await;
+        sqlx::query(
+            "INSERT INTO patients (id, code, notes, limits, created_at, updated_at) \
+             VALUES (1, 'P-1', '', '{}', 'x', 'x')",
+        )
+        .execute(s.pool())
+        .await
+        .unwrap();
+        for (id, robot) in [(7, "old"), (8, "fresh"), (9, "mine")] {
+            sqlx::query(
+                "INSERT INTO sessions (id, patient_id, trajectory, controller, params, \
+                 duration_s, bounds, scheduled_for, status, created_at, robot) \
+                 VALUES ($1, 1, '\"group1\"', 'pid', '{}', 60, '{}', 'x', 'scheduled', 'x', $2)",
+            )
+            .bind(id)
+            .bind(robot)
+            .execute(s.pool())
+            .await
+            .unwrap();
+            s.register_robot(robot, &format!("node-{robot}"), "http://x")
+                .await
+                .unwrap();
+            assert!(s.claim(id, robot).await.unwrap());
+        }
+        // Another robot's record cannot be claimed by this node.
+        assert!(!s.claim(7, "fresh").await.unwrap());
+        // `old`'s node wrote its last heartbeat 20 s ago; `mine` is this node's, as old.
+        for robot in ["old", "mine"] {
+            sqlx::query(&format!(
+                "UPDATE robots SET heartbeat_at = {} WHERE name = $1",
+                s.db_time("20")
+            ))
+            .bind(robot)
+            .execute(s.pool())
+            .await
+            .unwrap();
+        }
+        let ages: Vec<(String, f64)> = s
+            .robots()
+            .await
+            .unwrap()
+            .into_iter()
+            .map(|(r, age)| (r.name, age))
+            .collect();
+        for (name, age) in &ages {
+            let want = if name == "fresh" { 0.0 } else { 20.0 };
+            assert!((age - want).abs() < 2.0, "{ages:?}");
+        }
+        assert!(s.interrupt_lapsed("mine", 30).await.unwrap().is_empty());
+        assert_eq!(s.interrupt_lapsed("mine", 15).await.unwrap(), vec![7]);
+        let status = |id: i64| {
+            let s = s.clone();
+            async move {
+                let st: String = sqlx::query_scalar("SELECT status FROM sessions WHERE id = $1")
+                    .bind(id)
+                    .fetch_one(s.pool())
+                    .await
+                    .unwrap();
+                Status::parse(&st).unwrap()
+            }
+        };
+        assert_eq!(status(7).await, Status::Interrupted);
+        assert_eq!(status(8).await, Status::Running);
+        assert_eq!(
+            status(9).await,
+            Status::Running,
+            "never this node's own record"
+        );
+        // A heartbeat from a node that no longer holds the row is refused.
+        assert!(
+            !s.heartbeat("fresh", "node-other", "idle", None)
+                .await
+                .unwrap()
+        );
+        assert!(
+            s.heartbeat("fresh", "node-fresh", "running", Some(8))
+                .await
+                .unwrap()
+        );
     }
 }

@@ -531,7 +531,7 @@ impl Store {
     }
 
     /// Mark `interrupted`, for `reason`, every `running` record that `filter` (over `$2` =
-    /// `robot`, `$3` = `cutoff`) picks, with the samples its chunks hold and the periods
+    /// `robot`, `$3` = `extra`) picks, with the samples its chunks hold and the periods
     /// missing between them. Returns the ids. (`$3 = $3` keeps `$3` in the text when `filter`
     /// does not use it: SQLite counts a statement's parameters from its text.)
     pub(super) async fn interrupt_where(
@@ -539,7 +539,7 @@ impl Store {
         filter: &str,
         reason: &str,
         robot: &str,
-        cutoff: &str,
+        extra: &str,
     ) -> Result<Vec<i64>, Error> {
         sqlx::query_scalar(&format!(
             "UPDATE sessions SET status = 'interrupted', reason = $4, ended_at = $1, \
@@ -551,7 +551,7 @@ impl Store {
         ))
         .bind(now())
         .bind(robot)
-        .bind(cutoff)
+        .bind(extra)
         .bind(reason)
         .fetch_all(self.pool())
         .await
