@@ -34,6 +34,31 @@ fn the_csv_is_named_for_its_patient_and_date_and_the_decimated_series_keeps_ever
         h["content-disposition"],
         format!("attachment; filename=\"P_7_x_{date}_session-{id}.csv\"")
     );
+    // Asked for gzip, the same bytes come compressed (issue 15: CSV export streams, with gzip
+    // when the client asks).
+    let (status, hz, zipped) = app.get_bytes(
+        &format!("/api/v1/sessions/{id}/samples.csv"),
+        &[
+            ("Authorization", bearer.as_str()),
+            ("Accept-Encoding", "gzip"),
+        ],
+    );
+    assert_eq!(status, 200);
+    assert_eq!(hz["content-encoding"], "gzip");
+    assert!(hz.get("content-length").is_none(), "streamed: {hz:?}");
+    let mut unzipped = Vec::new();
+    std::io::Read::read_to_end(
+        &mut flate2::read::GzDecoder::new(&zipped[..]),
+        &mut unzipped,
+    )
+    .unwrap();
+    assert_eq!(unzipped, body);
+    assert!(
+        zipped.len() * 2 < body.len(),
+        "{} bytes of gzip for {} of CSV",
+        zipped.len(),
+        body.len()
+    );
     let text = String::from_utf8(body).unwrap();
     let comment = text.lines().next().unwrap();
     for want in [

@@ -247,7 +247,8 @@ fn answers_are_compressed_when_the_client_asks_and_decode_to_the_same_bytes() {
         assert_eq!(h["content-encoding"], "br", "{path}");
         assert!(br.len() * 2 < plain.len(), "{path}");
     }
-    // Not a session's samples: hundreds of MB for a long session, left to a decimated series.
+    // A session's samples: gzip only (brotli at its default level is too slow for hundreds of
+    // MB), even when brotli is offered too.
     let patient = app.patient(&token, "P-GZ");
     let id = app.schedule(&token, patient, 2.0);
     app.post(
@@ -263,8 +264,19 @@ fn answers_are_compressed_when_the_client_asks_and_decode_to_the_same_bytes() {
     ];
     let (status, h, csv) = app.get_bytes(&format!("/api/v1/sessions/{id}/samples.csv"), &ask);
     assert_eq!(status, 200);
+    assert_eq!(h["content-encoding"], "gzip", "{h:?}");
+    let mut csv_plain = Vec::new();
+    flate2::read::GzDecoder::new(&csv[..])
+        .read_to_end(&mut csv_plain)
+        .unwrap();
+    assert!(csv_plain.starts_with(b"# Carpal session "));
+    let ask = [
+        ("Authorization", bearer.as_str()),
+        ("Accept-Encoding", "br"),
+    ];
+    let (_, h, csv) = app.get_bytes(&format!("/api/v1/sessions/{id}/samples.csv"), &ask);
     assert!(h.get("content-encoding").is_none(), "{h:?}");
-    assert!(csv.starts_with(b"# Carpal session "));
+    assert_eq!(csv, csv_plain);
     // The live WebSocket still upgrades with compression asked for (browsers ask).
     use tungstenite::client::IntoClientRequest;
     let mut req = format!("{}/api/v1/live", app.base.replace("http://", "ws://"))

@@ -204,12 +204,25 @@ pub fn app(state: AppState) -> Router {
         .layer(DefaultBodyLimit::max(BODY_LIMIT))
         .layer(axum::middleware::from_fn(read_body_first))
         .layer(axum::middleware::from_fn(guard::no_store))
+        // The samples CSV: gzip only, at its fastest level, when the client asks (issue 15),
+        // as it streams. Not brotli: at its default level it took the browser suite's report
+        // past a minute (the report now reads a decimated series instead).
+        .layer(
+            CompressionLayer::new()
+                .no_br()
+                .no_deflate()
+                .no_zstd()
+                .quality(CompressionLevel::Fastest)
+                .compress_when(|_, _, h: &axum::http::HeaderMap, _: &axum::http::Extensions| {
+                    h.get(axum::http::header::CONTENT_TYPE)
+                        .is_some_and(|v| v.as_bytes().starts_with(b"text/csv"))
+                }),
+        )
         // gzip or brotli when the client asks (issue 14: the dashboard's 227 KB went
         // uncompressed), at the fastest level: this machine's second core is the control
-        // thread's neighbour. Not the samples CSV: brotli at its default level took the
-        // browser suite's report past a minute, and its cure is a decimated series, not CPU.
-        // The default predicate leaves small bodies, images and event streams alone; a
-        // WebSocket upgrade has no body to compress.
+        // thread's neighbour. The CSV has its own layer, above. The default predicate leaves
+        // small bodies, images and event streams alone; a WebSocket upgrade has no body to
+        // compress.
         .layer(
             CompressionLayer::new()
                 .quality(CompressionLevel::Fastest)

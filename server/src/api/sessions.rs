@@ -848,7 +848,9 @@ pub async fn samples_csv(
                 format!("attachment; filename=\"{filename}\""),
             ),
         ],
-        Body::from_stream(body),
+        // Fused: the gzip encoder polls its source again after the end, which `unfold`
+        // answers with a panic.
+        Body::from_stream(futures_util::StreamExt::fuse(body)),
     )
         .into_response())
 }
