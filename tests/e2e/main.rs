@@ -10,6 +10,7 @@ mod estop;
 mod exercises;
 mod lab;
 mod login_flood;
+mod metrics;
 mod notes;
 mod outcomes;
 mod range;

@@ -353,6 +353,10 @@ pub async fn login(
     // Counted before anything else, whether it will succeed or not.
     let keys = LoginLimiter::keys(&body.username, addr.ip());
     if let Err(wait) = state.limiter.admit(&keys) {
+        state
+            .limiter
+            .limited
+            .fetch_add(1, std::sync::atomic::Ordering::Relaxed);
         return Ok(retry_after(ApiError::RateLimited, wait));
     }
     let found = state.store.user_by_name(&body.username).await?;
@@ -376,6 +380,10 @@ pub async fn login(
         }
     };
     let Some((user, _)) = found.filter(|_| ok) else {
+        state
+            .limiter
+            .failures
+            .fetch_add(1, std::sync::atomic::Ordering::Relaxed);
         state.store.audit(None, "login-failed", None, None).await?;
         return Err(ApiError::Unauthenticated);
     };

@@ -13,6 +13,7 @@ pub mod exercises;
 pub mod guard;
 pub mod lab;
 pub mod live;
+pub mod metrics;
 pub mod patients;
 pub mod permissions;
 pub mod relay;
@@ -197,6 +198,7 @@ pub fn app(state: AppState) -> Router {
         .merge(SwaggerUi::new("/api/v1/docs").external_url_unchecked("/api/v1/openapi.json", openapi))
         .nest("/api/v1", api)
         .route("/healthz", get(device::healthz))
+        .route("/metrics", get(metrics::metrics))
         .fallback(web::serve)
         // Cross-origin state changes and upgrades refused (after the body is read, before
         // any handler); every /api/ answer, refusals included, marked no-store.

@@ -22,6 +22,10 @@ const MAX_KEYS: usize = 100_000;
 pub struct LoginLimiter {
     per_minute: u32,
     state: Mutex<Window>,
+    /// Since the server started (for `GET /metrics`): logins refused for a wrong name or
+    /// password, and logins refused by the limit.
+    pub failures: std::sync::atomic::AtomicU64,
+    pub limited: std::sync::atomic::AtomicU64,
 }
 
 struct Window {
@@ -38,6 +42,8 @@ impl LoginLimiter {
                 admitted: HashMap::new(),
                 pruned: Instant::now(),
             }),
+            failures: Default::default(),
+            limited: Default::default(),
         }
     }
 

@@ -22,7 +22,7 @@ use crate::store::{self, Store};
 use carpal_control::metrics::MetricsConfig;
 use serde_json::json;
 use std::collections::HashMap;
-use std::sync::atomic::{AtomicUsize, Ordering};
+use std::sync::atomic::{AtomicU64, AtomicUsize, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
 use tokio::sync::mpsc;
@@ -39,6 +39,11 @@ pub const MAX_BACKOFF: Duration = Duration::from_secs(2);
 #[derive(Debug, Default)]
 pub struct StorageHealth {
     pending_chunks: AtomicUsize,
+    /// Since the server started (for `GET /metrics`): samples stored, samples of ended
+    /// records that were not (`dropped_samples`), and writes the database refused.
+    pub samples_written: AtomicU64,
+    pub samples_lost: AtomicU64,
+    pub write_errors: AtomicU64,
     /// Sessions ended whose end the database has not yet taken: how they ended.
     ends: Mutex<HashMap<i64, (Status, Option<String>)>>,
     error: Mutex<Option<String>>,
@@ -206,6 +211,7 @@ where
             }
             Err(e) => {
                 health.failed(&e);
+                health.write_errors.fetch_add(1, Ordering::Relaxed);
                 if failures == 0 {
                     tracing::error!(session = id, "cannot store {what} (retrying): {e}");
                 }
@@ -243,11 +249,17 @@ async fn run(
                 })
                 .await;
                 stored += packed.samples();
+                health
+                    .samples_written
+                    .fetch_add(packed.samples() as u64, Ordering::Relaxed);
                 pending.fetch_sub(1, Ordering::AcqRel);
                 health.pending_chunks.fetch_sub(1, Ordering::AcqRel);
                 health.succeeded();
             }
             Job::End(end) => {
+                health
+                    .samples_lost
+                    .fetch_add(end.dropped_samples.max(0) as u64, Ordering::Relaxed);
                 finish(&robot, &store, &health, id, stored, *end).await;
                 health.ends().remove(&id);
                 health.succeeded();

@@ -458,6 +458,15 @@ impl Store {
         Ok(n == 1)
     }
 
+    /// How many records there are of each kind and status, every robot's.
+    pub async fn record_counts(&self) -> Result<Vec<(String, String, i64)>, Error> {
+        sqlx::query_as(
+            "SELECT kind, status, COUNT(*) FROM sessions GROUP BY kind, status ORDER BY kind, status",
+        )
+        .fetch_all(self.pool())
+        .await
+    }
+
     /// Claim `scheduled` record `id` for robot `robot` (`running`, started now): only if it is
     /// for that robot (or for no robot named, a record from before robots were), so that no
     /// other robot's node can start it and no second request either. `false`: not claimed.
