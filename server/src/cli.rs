@@ -30,8 +30,28 @@ pub struct Cli {
 /// Subcommands.
 #[derive(Subcommand, Debug)]
 pub enum Command {
-    /// Run the session server: REST/WebSocket API, control thread, SQLite history.
+    /// Run the session server: REST/WebSocket API, control thread, SQLite or PostgreSQL history.
     Serve(crate::serve::ServeArgs),
+    /// Back up a database while the server runs: SQLite's `VACUUM INTO` a new file, or
+    /// `pg_dump --format=custom` of a PostgreSQL one (docs/operations.md).
+    Backup {
+        /// The database, as `serve --db` names it.
+        #[arg(long, env = "CARPAL_DB", default_value = "carpal.db")]
+        db: std::path::PathBuf,
+        /// The backup file to write (it must not exist).
+        #[arg(long, value_name = "FILE")]
+        to: std::path::PathBuf,
+    },
+    /// Make a database from a backup: a new SQLite file, or an empty PostgreSQL database; then
+    /// apply this version's migrations.
+    Restore {
+        /// The backup file.
+        #[arg(long, value_name = "FILE")]
+        from: std::path::PathBuf,
+        /// The database to make, as `serve --db` names it.
+        #[arg(long)]
+        db: std::path::PathBuf,
+    },
     /// Serve the simulated robot over a pseudo-terminal with the bridge's serial protocol
     /// (faults on request: see docs/device-protocol.md).
     Devsim {
@@ -225,6 +245,14 @@ pub enum PresetArg {
     Default,
 }
 
+/// A small runtime for the database commands.
+fn store_runtime() -> Result<tokio::runtime::Runtime, String> {
+    tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()
+        .map_err(|e| format!("cannot start the async runtime: {e}"))
+}
+
 /// Run the parsed command.
 pub fn run(cli: Cli) -> Result<(), String> {
     match cli.command {
@@ -233,6 +261,16 @@ pub fn run(cli: Cli) -> Result<(), String> {
                 return Err("devsim needs --pty or --port PATH".into());
             }
             crate::device::emulator::run(port.as_deref(), seed)
+        }
+        Command::Backup { db, to } => {
+            let done = store_runtime()?.block_on(crate::store::backup::backup(&db, &to))?;
+            println!("{done}");
+            Ok(())
+        }
+        Command::Restore { from, db } => {
+            let done = store_runtime()?.block_on(crate::store::backup::restore(&from, &db))?;
+            println!("{done}");
+            Ok(())
         }
         Command::Serve(args) => tokio::runtime::Builder::new_multi_thread()
             .enable_all()

@@ -153,10 +153,12 @@ async fn bootstrap_admin(store: &Store) -> Result<(), String> {
         _ => (auth::random_secret()?[..24].to_owned(), true),
     };
     let hash = auth::hash_password(&password)?;
-    store
-        .create_user("admin", &hash, Role::Admin)
-        .await
-        .map_err(|e| format!("cannot create the admin: {e}"))?;
+    match store.create_user("admin", &hash, Role::Admin).await {
+        Ok(_) => {}
+        // Another node on the same new database made it first (nodes started together).
+        Err(e) if crate::store::is_unique_violation(&e) => return Ok(()),
+        Err(e) => return Err(format!("cannot create the admin: {e}")),
+    }
     if print {
         println!("initial admin password: {password}");
     }

@@ -4,6 +4,7 @@
 mod app;
 mod assessments;
 mod auth;
+mod backup;
 mod contract;
 mod durability;
 mod estop;

@@ -8,6 +8,7 @@
 
 pub mod audit;
 pub mod audit_queue;
+pub mod backup;
 pub mod compact;
 pub mod lock;
 pub mod patients;
@@ -117,19 +118,31 @@ impl Target {
     }
 }
 
-/// A PostgreSQL URL with its password (if any) replaced by `***`.
+/// A PostgreSQL URL with its password (in the user part, or a `password=` parameter) replaced
+/// by `***`.
 pub fn redact(url: &str) -> String {
     let Some((scheme, rest)) = url.split_once("://") else {
         return url.to_owned();
     };
     let host_end = rest.find(['/', '?']).unwrap_or(rest.len());
-    match rest[..host_end].rfind('@') {
+    let mut out = match rest[..host_end].rfind('@') {
         Some(at) => match rest[..at].find(':') {
             Some(colon) => format!("{scheme}://{}:***{}", &rest[..colon], &rest[at..]),
             None => url.to_owned(),
         },
         None => url.to_owned(),
+    };
+    if let Some(q) = out.find('?') {
+        let query: Vec<String> = out[q + 1..]
+            .split('&')
+            .map(|kv| match kv.split_once('=') {
+                Some((k, _)) if k.eq_ignore_ascii_case("password") => format!("{k}=***"),
+                _ => kv.to_owned(),
+            })
+            .collect();
+        out = format!("{}?{}", &out[..q], query.join("&"));
     }
+    out
 }
 
 /// Now, as stored: RFC 3339 in UTC with millisecond precision.
@@ -313,6 +326,36 @@ impl Store {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_postgres_url_is_postgres_and_its_password_is_never_shown() {
+        assert_eq!(
+            redact("postgres://u@h/db?sslmode=require&password=secret&x=1"),
+            "postgres://u@h/db?sslmode=require&password=***&x=1"
+        );
+        for url in [
+            "postgres://u:secret@db.clinic/carpal",
+            "postgresql://u:secret@h:5433/c?x=1",
+        ] {
+            let t = target(Path::new(url)).unwrap();
+            assert_eq!(t, Target::Postgres { url: url.into() });
+            let shown = t.display();
+            assert!(!shown.contains("secret"), "{shown}");
+            assert!(shown.contains("u:***@"), "{shown}");
+        }
+        // No password, a socket in the query, an `@` in a path or query: shown as it is.
+        for url in [
+            "postgres://carpal@localhost/db?host=/tmp/x",
+            "postgres:///db?host=/a@b",
+        ] {
+            assert_eq!(redact(url), url);
+        }
+        // A name that merely contains the word is a SQLite file.
+        assert!(matches!(
+            target(Path::new("my-postgres://.db")).unwrap(),
+            Target::Sqlite { file: Some(_), .. }
+        ));
+    }
 
     #[tokio::test]
     async fn db_is_a_file_name_not_a_url_unless_it_says_sqlite() {
