@@ -73,6 +73,15 @@ fn metrics_are_prometheus_text_and_count_what_happened() {
         "text/plain; version=0.0.4; charset=utf-8"
     );
     let m = parse(&String::from_utf8(body).unwrap());
+    // The same under /api/v1, where the OpenAPI document has it.
+    let (status, h, _) = app.get_bytes("/api/v1/metrics", &[]);
+    assert_eq!(status, 200);
+    assert!(
+        h["content-type"]
+            .to_str()
+            .unwrap()
+            .starts_with("text/plain")
+    );
     let r = "robot=\"robot-1\"";
     let get = |k: &str| *m.get(k).unwrap_or_else(|| panic!("no {k} in {m:?}"));
     assert_eq!(

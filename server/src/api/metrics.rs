@@ -33,7 +33,10 @@ fn esc(s: &str) -> String {
         .replace('\n', "\\n")
 }
 
-/// The node's metrics.
+/// The node's counters in the Prometheus text format (0.0.4), without authentication; also at
+/// `/metrics`, where Prometheus looks by default (docs/operations.md lists them).
+#[utoipa::path(get, path = "/metrics", tag = "device", security(()),
+    responses((status = 200, content_type = "text/plain", body = String)))]
 pub async fn metrics(State(state): State<AppState>) -> impl IntoResponse {
     let robot = format!("robot=\"{}\"", esc(&state.node.robot));
     let one = |v: f64| vec![(robot.clone(), v)];

@@ -138,6 +138,7 @@ pub fn api() -> (Router<AppState>, serde_json::Value) {
         .routes(routes!(sessions::samples_csv))
         .routes(routes!(sessions::samples_decimated))
         .routes(routes!(sessions::notes))
+        .routes(routes!(metrics::metrics))
         .routes(routes!(robots::robots))
         .routes(routes!(robots::estop))
         .routes(routes!(device::device))

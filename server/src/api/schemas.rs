@@ -572,7 +572,7 @@ mod tests {
                     }
                 }
                 // Login answers 401 for a wrong password, but not for a missing token.
-                let public = ["/auth/login", "/healthz"].contains(&path.as_str());
+                let public = ["/auth/login", "/healthz", "/metrics"].contains(&path.as_str());
                 assert!(public || r.contains_key("401"), "{at}");
                 if op.get("requestBody").is_some() {
                     for s in ["400", "415", "422"] {
