@@ -12,7 +12,9 @@ Each round starts a 60 s session on robot-a, waits 0.3 s, and e-stops it, altern
 - relayed: `POST /api/v1/robots/robot-a/estop` to robot-b's node, which asks robot-a's node.
 Timed from the moment the client sends (time.monotonic_ns(), CLOCK_MONOTONIC) to the moment
 robot-a's control thread commanded the safe state (`safe_state_at_ns` in the answer, the same
-clock: one machine) and to the answer received. Kept-alive connections, as a dashboard has.
+clock: one machine), to the answer received, and to the moment robot-b's node first lists
+robot-a as `estop` in `GET /robots` (polled every 10 ms: what another node's dashboard can
+show, before its own 0.5 s reading interval). Kept-alive connections, as a dashboard has.
 """
 
 import argparse
@@ -103,7 +105,7 @@ def main():
                 "duration_s": 60, "robot": "robot-a",
                 "bounds": {"target": "error", "theta_max_deg": {"FE": 5, "AA": 5, "PS": 5},
                            "theta_v_max_deg_s": {"FE": 10, "AA": 10, "PS": 10}}}
-        out = {"direct": {"safe": [], "answer": []}, "relayed": {"safe": [], "answer": []}}
+        out = {k: {"safe": [], "answer": [], "seen_elsewhere": []} for k in ("direct", "relayed")}
         for i in range(2 * args.n):
             kind = "direct" if i % 2 == 0 else "relayed"
             sid = a.call("POST", "/sessions", body)["id"]
@@ -118,6 +120,13 @@ def main():
             assert r["device"]["state"] == "estop", r
             out[kind]["safe"].append((r["safe_state_at_ns"] - t0) / 1e6)
             out[kind]["answer"].append((t1 - t0) / 1e6)
+            while True:
+                a_row = [r for r in b.call("GET", "/robots") if r["name"] == "robot-a"][0]
+                if a_row["state"] == "estop":
+                    break
+                assert time.monotonic_ns() - t0 < 10e9, a_row
+                time.sleep(0.01)
+            out[kind]["seen_elsewhere"].append((time.monotonic_ns() - t0) / 1e6)
             for _ in range(500):
                 if a.call("GET", f"/sessions/{sid}")["status"] != "running":
                     break
@@ -126,8 +135,9 @@ def main():
         figures = {k: {m: stats(v) for m, v in d.items()} for k, d in out.items()}
         result = {"command": command(sys.argv[0]), "commit": commit(args.out), "load_before": load(),
                   "binary": args.bin, "figures_ms": figures,
-                  "what": "client send -> robot-a's safe state commanded (safe), and -> "
-                          "answer received (answer); direct to robot-a's node, or relayed "
+                  "what": "client send -> robot-a's safe state commanded (safe), -> "
+                          "answer received (answer), -> robot-b's GET /robots lists robot-a "
+                          "in estop (seen_elsewhere); direct to robot-a's node, or relayed "
                           "by robot-b's node"}
         with open(args.out, "w") as f:
             json.dump(result, f, indent=1)

@@ -11,6 +11,11 @@ use std::time::{Duration, Instant};
 /// How often the heartbeat is written.
 pub const HEARTBEAT: Duration = Duration::from_secs(1);
 
+/// How often the robot's state is looked at: a change (a start, an end, an e-stop) is written
+/// at once, so other nodes' dashboards, reading `GET /robots` twice a second, show it within
+/// a second.
+pub const LOOK: Duration = Duration::from_millis(200);
+
 /// This node.
 #[derive(Clone, Debug)]
 pub struct Node {
@@ -53,19 +58,27 @@ pub fn valid_robot_name(name: &str) -> bool {
 /// running record was marked interrupted by another node, the robot is e-stopped. On PostgreSQL each beat also marks
 /// `interrupted` the running records of robots whose heartbeat lapsed.
 pub async fn heartbeat(node: Arc<Node>, store: Store, robot: Arc<Robot>) {
-    let mut tick = tokio::time::interval(HEARTBEAT);
+    let mut tick = tokio::time::interval(LOOK);
     tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
     let mut last_ok = Instant::now();
+    let mut last_beat: Option<Instant> = None;
+    let mut written = None;
     let mut stopped_for_loss = false;
     loop {
         tick.tick().await;
         let st = robot.status();
+        let now = (st.state, st.session_id);
+        if written == Some(now) && last_beat.is_some_and(|t| t.elapsed() < HEARTBEAT) {
+            continue;
+        }
+        last_beat = Some(Instant::now());
         match store
             .heartbeat(&node.robot, &node.id, st.state.as_str(), st.session_id)
             .await
         {
             Ok(true) => {
                 last_ok = Instant::now();
+                written = Some(now);
                 stopped_for_loss = false;
                 // Counted gone by another node (a heartbeat held up past the lapse): the record
                 // says interrupted while the robot moves. Stop it, so the two agree.

@@ -1,5 +1,6 @@
 // The clinic's robots (issue 15, docs/operations.md): every robot on this database, its state,
-// patient and record, and its node, refreshed every second from GET /robots. The E-STOP of
+// patient and record, and its node, read twice a second from GET /robots (a node writes a
+// change of its robot's state within 0.2 s, so a change shows within a second). The E-STOP of
 // another robot is sent to this node, which relays it to the robot's node
 // (POST /robots/{name}/estop); this node's own robot stops with the big E-STOP as everywhere.
 // The live view of another robot is on its own node: the row links there.
@@ -76,6 +77,6 @@ export async function render(main) {
   }
 
   await refresh();
-  const timer = setInterval(refresh, 1000);
+  const timer = setInterval(refresh, 500);
   return () => clearInterval(timer);
 }
