@@ -93,13 +93,22 @@ run_st() {
     local name=$1
     shift
     set +e
-    # From $dir: schemathesis keeps a cache (.schemathesis/) in its working directory.
-    (cd "$dir" && "$VENV/bin/st" --no-color \
-        --config-file "$ROOT/tests/schemathesis/schemathesis.toml" run \
-        "$BASE/api/v1/openapi.json" --url "$BASE/api/v1" \
-        --seed "$ST_SEED" --max-examples "$ST_EXAMPLES" \
-        --report junit --report-junit-path "$dir/junit.xml" "$@") 2>&1 | tee "$dir/st.out"
-    local rc=${PIPESTATUS[0]}
+    local rc try
+    # A crash of the fuzzer itself (killed by a signal: CPython 3.11 segfaulted once in CI, the
+    # server's log clean) is run again, once; failures it reports never are.
+    for try in 1 2; do
+        # From $dir: schemathesis keeps a cache (.schemathesis/) in its working directory.
+        (cd "$dir" && "$VENV/bin/st" --no-color \
+            --config-file "$ROOT/tests/schemathesis/schemathesis.toml" run \
+            "$BASE/api/v1/openapi.json" --url "$BASE/api/v1" \
+            --seed "$ST_SEED" --max-examples "$ST_EXAMPLES" \
+            --report junit --report-junit-path "$dir/junit.xml" "$@") 2>&1 | tee "$dir/st.out"
+        rc=${PIPESTATUS[0]}
+        if [ "$rc" -lt 128 ] || [ "$try" = 2 ]; then
+            break
+        fi
+        echo "schemathesis itself ended on signal $((rc - 128)) (as $name): running it again, once" >&2
+    done
     set -e
     stop_server
     if [ "$rc" -ne 0 ]; then
