@@ -590,10 +590,24 @@ impl WriteLock {
             } else {
                 "BEGIN IMMEDIATE"
             };
-            sqlx::raw_sql(lock)
-                .execute(&mut c)
-                .await
-                .expect("write lock");
+            // Tables are locked one by one, and a server transaction holding one of them
+            // while it waits for another (a chunk insert checks its session's key) can
+            // deadlock with us: PostgreSQL then cancels one side (40P01). When that is us,
+            // roll back and take the locks again.
+            for attempt in 1.. {
+                match sqlx::raw_sql(lock).execute(&mut c).await {
+                    Ok(_) => break,
+                    Err(sqlx::Error::Database(e))
+                        if e.code().as_deref() == Some("40P01") && attempt < 10 =>
+                    {
+                        sqlx::raw_sql("ROLLBACK")
+                            .execute(&mut c)
+                            .await
+                            .expect("rollback after deadlock");
+                    }
+                    Err(e) => panic!("write lock: {e:?}"),
+                }
+            }
             c
         });
         WriteLock {
