@@ -1,15 +1,14 @@
 //! The stored samples (issue 15): bytes per session-second in the compact encoding against
 //! format 1, on simulated sessions, and the time to read a 30-minute session back (every
-//! sample) and to make the report's decimated series from it (1200 min/max columns), from an
-//! SQLite file. `cargo bench -p carpal-server --bench samples`; the storage figures are printed
+//! sample), to make its stored decimated series and to serve the report's plot (1200 min/max
+//! columns) from that, on an SQLite file. `cargo bench -p carpal-server --bench samples`; the storage figures are printed
 //! first (they are not timings, so they do not vary from run to run).
 
 use carpal_control::controllers::ControllerKind;
 use carpal_control::trajectory::Trajectory;
 use carpal_server::rt::control::{Sample, record_simulated};
-use carpal_server::session::decimate::Decimator;
 use carpal_server::store::samples::{CHUNK, FIELDS, Packed};
-use carpal_server::store::{Store, compact};
+use carpal_server::store::{Store, compact, envelope};
 use criterion::{Criterion, criterion_group, criterion_main};
 use std::hint::black_box;
 
@@ -111,23 +110,33 @@ fn benches(c: &mut Criterion) {
             })
         })
     });
-    g.bench_function("decimated series, 1200 columns", |b| {
-        b.iter(|| {
-            rt.block_on(async {
-                let mut d = Decimator::new(long.len(), 1200, 21);
-                let mut seq = 0;
-                loop {
-                    let chunks = store.chunks(id, seq, 10).await.unwrap();
-                    let Some(last) = chunks.last() else { break };
-                    seq = last.seq + 1;
-                    for c in &chunks {
-                        for s in c.samples().unwrap() {
-                            d.push(s.t_s, s.columns().into_iter().flatten().copied());
-                        }
-                    }
-                }
-                black_box(d.finish())
+    // The report's plot of 1200 columns, as GET /sessions/{id}/samples/decimated serves it for
+    // an ended session: the stored series, coarsened (2 columns of it per column here).
+    rt.block_on(async {
+        let (n, series) = store.decimate_raw(id, envelope::PER).await.unwrap();
+        store.put_envelope(id, n, &series).await.unwrap();
+        println!(
+            "  its stored decimated series: {} B ({:.0} B per session-second)",
+            envelope::encode(&series).len(),
+            envelope::encode(&series).len() as f64 / LONG_S
+        );
+    });
+    let per = envelope::per_column(long.len() as i64, 1200);
+    g.bench_function(
+        "decimated series, 1200 columns, from the stored series",
+        |b| {
+            b.iter(|| {
+                rt.block_on(async {
+                    let e = store.envelope(id).await.unwrap().unwrap();
+                    black_box(e.series.coarsen(per / envelope::PER))
+                })
             })
+        },
+    );
+    // What the end of a session adds to make that series (every sample decoded once).
+    g.bench_function("making the stored series from the raw samples", |b| {
+        b.iter(|| {
+            rt.block_on(async { black_box(store.decimate_raw(id, envelope::PER).await.unwrap()) })
         })
     });
     g.finish();

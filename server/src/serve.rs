@@ -48,6 +48,12 @@ pub struct ServeArgs {
     #[arg(long, env = "CARPAL_HEARTBEAT_LAPSE_S", default_value_t = 15,
           value_parser = clap::value_parser!(u64).range(3..=600))]
     pub heartbeat_lapse_s: u64,
+    /// Remove the raw samples of records that started more than this many days ago, keeping
+    /// their metrics, outcomes, notes and decimated series (checked at start and hourly; by
+    /// default raw samples are kept).
+    #[arg(long, env = "CARPAL_KEEP_RAW_SAMPLES_DAYS",
+          value_parser = clap::value_parser!(u32).range(1..=36_500))]
+    pub keep_raw_samples_days: Option<u32>,
     /// Address to listen on (port 0 picks a free port).
     #[arg(long, env = "CARPAL_BIND", default_value = "127.0.0.1:8080")]
     pub bind: String,
@@ -281,6 +287,9 @@ pub async fn serve(args: ServeArgs) -> Result<(), String> {
         store.clone(),
         state.tokens.clone(),
     ));
+    if let Some(days) = args.keep_raw_samples_days {
+        tokio::spawn(remove_old_raw_samples(store.clone(), days));
+    }
     println!("listening on http://{addr}");
     let _ = std::io::stdout().flush();
 
@@ -324,4 +333,35 @@ pub async fn serve(args: ServeArgs) -> Result<(), String> {
     audits.drain(audit_queue::DRAIN_TIME).await;
     store.close().await;
     Ok(())
+}
+
+/// Retention (`--keep-raw-samples-days`): at start and every hour, give each ended record
+/// without a stored decimated series one, then remove the raw samples of those that started
+/// more than `days` days ago.
+async fn remove_old_raw_samples(store: crate::store::Store, days: u32) {
+    let mut every = tokio::time::interval(Duration::from_secs(3600));
+    every.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
+    loop {
+        every.tick().await;
+        let before = crate::store::format_time(
+            time::OffsetDateTime::now_utc() - time::Duration::days(i64::from(days)),
+        );
+        let made = async {
+            for id in store.sessions_without_envelope().await? {
+                store.make_envelope(id).await?;
+            }
+            store
+                .remove_raw_samples(&before, &crate::store::now())
+                .await
+        };
+        match made.await {
+            Ok((0, _)) => {}
+            Ok((records, samples)) => tracing::info!(
+                records,
+                samples,
+                "removed the raw samples of records started before {before} (--keep-raw-samples-days {days})"
+            ),
+            Err(e) => tracing::error!("cannot remove old raw samples: {e}"),
+        }
+    }
 }

@@ -16,6 +16,7 @@ mod notes;
 mod outcomes;
 mod range;
 mod report;
+mod retention;
 mod robots;
 mod same_origin;
 mod sessions;

@@ -42,6 +42,8 @@ pub enum ApiError {
     MethodNotAllowed,
     /// 409.
     Conflict(String),
+    /// 410: what was asked for was removed for good (raw samples past retention).
+    Gone(String),
     /// 413.
     TooLarge,
     /// 415.
@@ -97,6 +99,7 @@ impl ApiError {
                 "Not possible in this state",
                 d.clone(),
             ),
+            Gone(d) => (StatusCode::GONE, "gone", "No longer kept", d.clone()),
             TooLarge => (
                 StatusCode::PAYLOAD_TOO_LARGE,
                 "too-large",

@@ -770,13 +770,14 @@ fn what_it_ran(s: &Session) -> String {
 /// `pandas.read_csv(f, comment="#")` or `polars.read_csv(f, comment_prefix="#")`.
 #[utoipa::path(get, path = "/sessions/{id}/samples.csv", params(("id" = i64, Path, description = "The id")), tag = "sessions",
     responses((status = 200, content_type = "text/csv", body = String), (status = 403, body = Problem),
-              (status = 404, body = Problem)))]
+              (status = 404, body = Problem), (status = 410, body = Problem)))]
 pub async fn samples_csv(
     State(state): State<AppState>,
     me: Allowed<ExportSamples>,
     Id(id): Id,
 ) -> ApiResult<Response> {
     let session = find(&state, id).await?;
+    raw_samples_kept(&state, id).await?;
     let code = state
         .store
         .patient(session.patient_id)
@@ -855,6 +856,18 @@ pub async fn samples_csv(
         .into_response())
 }
 
+/// 410 when retention (`--keep-raw-samples-days`) removed a session's raw samples.
+async fn raw_samples_kept(state: &AppState, id: i64) -> ApiResult<()> {
+    match state.store.raw_removed_at(id).await? {
+        None => Ok(()),
+        Some(at) => Err(ApiError::Gone(format!(
+            "the raw samples of session {id} were removed on {at} by the retention policy \
+             (--keep-raw-samples-days); its metrics, outcomes, notes and decimated series \
+             (GET /api/v1/sessions/{id}/samples/decimated) are kept"
+        ))),
+    }
+}
+
 /// Decimation settings.
 #[derive(Deserialize, IntoParams)]
 #[into_params(parameter_in = Query)]
@@ -868,9 +881,10 @@ pub struct DecimatedQuery {
 /// A session's samples decimated for plotting.
 #[derive(Serialize, ToSchema)]
 pub struct Decimated {
-    /// Samples read.
+    /// Samples it stands for.
     pub samples: usize,
-    /// Samples per column.
+    /// Samples per column: as few as fill the columns asked for, and a multiple of 1000 once
+    /// that is 1000 or more (then read from the session's stored series).
     pub per_column: usize,
     /// Per column its first and last time (s): two values per column.
     pub t_s: Vec<f64>,
@@ -897,31 +911,37 @@ pub async fn samples_decimated(
             format!("must be 2-4000, got {columns}"),
         ));
     }
-    find(&state, id).await?;
-    let total = state.store.sample_count(id).await?.max(0) as usize;
-    let names: Vec<String> = Sample::COLUMNS
-        .iter()
-        .flat_map(|f| ["FE", "AA", "PS"].map(|j| format!("{f}_{j}")))
-        .collect();
-    let mut d = crate::session::decimate::Decimator::new(total, columns, names.len());
-    let mut seq = 0;
-    let mut samples = 0;
-    loop {
-        let chunks = state.store.chunks(id, seq, 10).await?;
-        let Some(last) = chunks.last() else { break };
-        seq = last.seq + 1;
-        for c in &chunks {
-            for s in c.samples()? {
-                d.push(s.t_s, s.columns().into_iter().flatten().copied());
-                samples += 1;
-            }
+    use crate::store::envelope::{PER, per_column};
+    let session = find(&state, id).await?;
+    // An ended record's stored series (made now if it has none yet) answers any plot of
+    // columns of PER samples or more; a finer plot, or a running record, reads the samples.
+    let stored = match session.status {
+        Status::Running => None,
+        _ => match state.store.envelope(id).await? {
+            Some(e) => Some(e),
+            None => state.store.make_envelope(id).await?,
+        },
+    };
+    let (samples, d) = match stored {
+        Some(e) if per_column(e.samples, columns) >= PER || e.raw_removed_at.is_some() => {
+            let per = per_column(e.samples, columns).max(PER);
+            (e.samples, e.series.coarsen(per / e.series.per_column()))
         }
-    }
-    let d = d.finish();
+        _ => {
+            let total = state.store.sample_count(id).await?;
+            state
+                .store
+                .decimate_raw(id, per_column(total, columns))
+                .await?
+        }
+    };
+    let names = Sample::COLUMNS
+        .iter()
+        .flat_map(|f| ["FE", "AA", "PS"].map(|j| format!("{f}_{j}")));
     Ok(Json(Decimated {
-        samples,
+        samples: samples.max(0) as usize,
         per_column: d.per_column(),
         t_s: d.t_s,
-        channels: names.into_iter().zip(d.channels).collect(),
+        channels: names.zip(d.channels).collect(),
     }))
 }

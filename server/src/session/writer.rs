@@ -341,4 +341,11 @@ async fn finish(
         json!({"type": "state", "session_id": id, "status": end.status.as_str(),
                "reason": end.reason}),
     );
+    // The decimated series the report plots and retention keeps; made again when first asked
+    // for if it cannot be stored now.
+    if stored > 0 {
+        if let Err(e) = store.make_envelope(id).await {
+            tracing::warn!(session = id, "cannot store the decimated series: {e}");
+        }
+    }
 }

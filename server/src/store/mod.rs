@@ -10,6 +10,7 @@ pub mod audit;
 pub mod audit_queue;
 pub mod backup;
 pub mod compact;
+pub mod envelope;
 pub mod lock;
 pub mod patients;
 pub mod robots;
