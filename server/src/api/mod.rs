@@ -136,6 +136,7 @@ pub fn api() -> (Router<AppState>, serde_json::Value) {
         .routes(routes!(sessions::start))
         .routes(routes!(sessions::stop))
         .routes(routes!(sessions::samples_csv))
+        .routes(routes!(sessions::samples_parquet))
         .routes(routes!(sessions::samples_decimated))
         .routes(routes!(sessions::notes))
         .routes(routes!(metrics::metrics))
@@ -229,7 +230,12 @@ pub fn app(state: AppState) -> Router {
         .layer(
             CompressionLayer::new()
                 .quality(CompressionLevel::Fastest)
-                .compress_when(DefaultPredicate::new().and(NotForContentType::const_new("text/csv"))),
+                .compress_when(
+                    DefaultPredicate::new()
+                        .and(NotForContentType::const_new("text/csv"))
+                        // Compressed already (zstd, per column).
+                        .and(NotForContentType::const_new("application/vnd.apache.parquet")),
+                ),
         )
         // Method and path only: query strings and bodies may hold patient data.
         .layer(TraceLayer::new_for_http().make_span_with(|req: &Request<_>| {

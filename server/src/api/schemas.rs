@@ -223,6 +223,7 @@ const LINKS: &[(&str, &str, &str, &[&str])] = &[
             "sessions_start",
             "sessions_stop",
             "sessions_samples_csv",
+            "sessions_samples_parquet",
         ],
     ),
     (

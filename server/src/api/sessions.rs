@@ -765,6 +765,109 @@ fn what_it_ran(s: &Session) -> String {
     }
 }
 
+/// What an export of a session's samples says about it (patient, start, what ran, controller,
+/// units) and its file name without the extension (`CODE_DATE_session-ID`), once the session
+/// is found, its raw samples are known kept, and the export is in the audit log as `what`.
+async fn export(
+    state: &AppState,
+    me: &Allowed<ExportSamples>,
+    id: i64,
+    what: &str,
+) -> ApiResult<(String, String)> {
+    let session = find(state, id).await?;
+    raw_samples_kept(state, id).await?;
+    let code = state
+        .store
+        .patient(session.patient_id)
+        .await?
+        .map_or_else(|| format!("patient-{}", session.patient_id), |p| p.code);
+    let started = session
+        .started_at
+        .clone()
+        .unwrap_or_else(|| session.scheduled_for.clone());
+    let about = format!(
+        "Carpal session {id}; patient {code}; started {started}; {}; controller {}; angles in \
+         deg, speeds in deg/s, pressures in bar, d_hat in deg/s^2",
+        what_it_ran(&session).replace('\n', " "),
+        session.controller
+    );
+    let stem = format!(
+        "{}_{}_session-{id}",
+        file_part(&code),
+        started.get(..10).unwrap_or("undated")
+    );
+    state
+        .store
+        .audit(
+            Some(me.user.id),
+            "export",
+            Some(&format!("session:{id}")),
+            Some(what),
+        )
+        .await?;
+    Ok((about, stem))
+}
+
+/// Export a session's samples at full rate as Apache Parquet, named
+/// `CODE_DATE_session-ID.parquet`: one row per sample, the CSV's columns (`k` INT64, the rest
+/// DOUBLE, the same values), zstd-compressed, with the CSV's comment as the file's `carpal`
+/// metadata. Read it with `pandas.read_parquet(f)` or `polars.read_parquet(f)`.
+#[utoipa::path(get, path = "/sessions/{id}/samples.parquet", params(("id" = i64, Path, description = "The id")), tag = "sessions",
+    responses((status = 200, content_type = "application/vnd.apache.parquet", body = Vec<u8>), (status = 403, body = Problem),
+              (status = 404, body = Problem), (status = 410, body = Problem)))]
+pub async fn samples_parquet(
+    State(state): State<AppState>,
+    me: Allowed<ExportSamples>,
+    Id(id): Id,
+) -> ApiResult<Response> {
+    use crate::session::parquet_file::{ChannelWrite, SamplesParquet};
+    let (about, stem) = export(&state, &me, id, "samples.parquet").await?;
+    let (tx, rx) = tokio::sync::mpsc::channel(4);
+    let store = state.store.clone();
+    let rt = tokio::runtime::Handle::current();
+    // Encoding is CPU work: on a blocking thread, which reads the chunks 10 at a time and
+    // sends the file as it is written (a row group at a time), so memory stays flat. An error
+    // ends the body early: the client sees a cut-off download, never a complete-looking file.
+    tokio::task::spawn_blocking(move || {
+        let error_tx = tx.clone();
+        let written = (|| -> Result<(), Box<dyn std::error::Error>> {
+            let mut file = SamplesParquet::new(ChannelWrite::new(tx), &about)?;
+            let mut seq = 0;
+            loop {
+                let chunks = rt.block_on(store.chunks(id, seq, 10))?;
+                let Some(last) = chunks.last() else { break };
+                seq = last.seq + 1;
+                for c in &chunks {
+                    file.push(&c.samples()?)?;
+                }
+            }
+            std::io::Write::flush(&mut file.finish()?)?;
+            Ok(())
+        })();
+        if let Err(e) = written {
+            tracing::warn!(session = id, "the Parquet export was cut off: {e}");
+            let _ = error_tx.blocking_send(Err(std::io::Error::other(e.to_string())));
+        }
+    });
+    let body = futures_util::stream::unfold(rx, |mut rx| async move {
+        rx.recv().await.map(|piece| (piece, rx))
+    });
+    Ok((
+        [
+            (
+                header::CONTENT_TYPE,
+                "application/vnd.apache.parquet".to_owned(),
+            ),
+            (
+                header::CONTENT_DISPOSITION,
+                format!("attachment; filename=\"{stem}.parquet\""),
+            ),
+        ],
+        Body::from_stream(body),
+    )
+        .into_response())
+}
+
 /// Export a session's samples at full rate as CSV, named `CODE_DATE_session-ID.csv`. Its first
 /// line is a comment (`# ...`: patient, start, what ran, controller, units); read it with
 /// `pandas.read_csv(f, comment="#")` or `polars.read_csv(f, comment_prefix="#")`.
@@ -776,37 +879,9 @@ pub async fn samples_csv(
     me: Allowed<ExportSamples>,
     Id(id): Id,
 ) -> ApiResult<Response> {
-    let session = find(&state, id).await?;
-    raw_samples_kept(&state, id).await?;
-    let code = state
-        .store
-        .patient(session.patient_id)
-        .await?
-        .map_or_else(|| format!("patient-{}", session.patient_id), |p| p.code);
-    let started = session
-        .started_at
-        .clone()
-        .unwrap_or_else(|| session.scheduled_for.clone());
-    let comment = format!(
-        "# Carpal session {id}; patient {code}; started {started}; {}; controller {}; angles in \
-         deg, speeds in deg/s, pressures in bar, d_hat in deg/s^2\n",
-        what_it_ran(&session).replace('\n', " "),
-        session.controller
-    );
-    let filename = format!(
-        "{}_{}_session-{id}.csv",
-        file_part(&code),
-        started.get(..10).unwrap_or("undated")
-    );
-    state
-        .store
-        .audit(
-            Some(me.user.id),
-            "export",
-            Some(&format!("session:{id}")),
-            Some("samples.csv"),
-        )
-        .await?;
+    let (about, stem) = export(&state, &me, id, "samples.csv").await?;
+    let comment = format!("# {about}\n");
+    let filename = format!("{stem}.csv");
     let store = state.store.clone();
     // Chunks are read 10 at a time and written as they come: memory stays flat.
     let body = futures_util::stream::unfold(Some(-1i64), move |next| {

@@ -6,6 +6,7 @@ pub mod decimate;
 pub mod exercise;
 pub mod node;
 pub mod outcomes;
+pub mod parquet_file;
 pub mod plan;
 pub mod recorder;
 pub mod writer;

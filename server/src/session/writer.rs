@@ -343,9 +343,9 @@ async fn finish(
     );
     // The decimated series the report plots and retention keeps; made again when first asked
     // for if it cannot be stored now.
-    if stored > 0 {
-        if let Err(e) = store.make_envelope(id).await {
-            tracing::warn!(session = id, "cannot store the decimated series: {e}");
-        }
+    if stored > 0
+        && let Err(e) = store.make_envelope(id).await
+    {
+        tracing::warn!(session = id, "cannot store the decimated series: {e}");
     }
 }

@@ -137,7 +137,8 @@ impl Store {
 
     /// A session's stored series, if it has one.
     pub async fn envelope(&self, session_id: i64) -> Result<Option<Envelope>, Error> {
-        let row: Option<(i64, i64, i64, Vec<u8>, Option<String>)> = sqlx::query_as(
+        type Row = (i64, i64, i64, Vec<u8>, Option<String>);
+        let row: Option<Row> = sqlx::query_as(
             "SELECT samples, per, n_columns, data, raw_removed_at FROM session_envelopes \
              WHERE session_id = $1",
         )
