@@ -69,11 +69,11 @@ fn old_raw_samples_go_and_the_metrics_and_the_decimated_series_stay() {
         )
         .expect(200)
     };
-    // 5 500 samples in 2 columns: 2 750 a column, rounded up to 3 000 (a multiple of the stored
-    // series' 1 000), read from the stored series; the same numbers as from the raw rows.
-    let d = coarse(&app, 2);
+    // 5 500 samples in 3 columns: 1 834 a column, rounded up to 2 000 (a multiple of the stored
+    // series' 250), read from the stored series; the same numbers as from the raw rows.
+    let d = coarse(&app, 3);
     assert_eq!(d["samples"], rows.len());
-    assert_eq!(d["per_column"], 3000);
+    assert_eq!(d["per_column"], 2000);
     for name in [
         "t_s",
         "theta_deg_FE",
@@ -82,7 +82,7 @@ fn old_raw_samples_go_and_the_metrics_and_the_decimated_series_stay() {
         "d_hat_deg_s2_FE",
     ] {
         let c = names.iter().position(|x| x == name).unwrap();
-        let want = decimate(&rows, c, 3000);
+        let want = decimate(&rows, c, 2000);
         let got: Vec<f64> = if name == "t_s" {
             serde_json::from_value(d["t_s"].clone()).unwrap()
         } else {
@@ -91,7 +91,7 @@ fn old_raw_samples_go_and_the_metrics_and_the_decimated_series_stay() {
         if name == "t_s" {
             // Times: each column's first and last.
             let ends: Vec<f64> = rows
-                .chunks(3000)
+                .chunks(2000)
                 .flat_map(|r| [r[0][c], r[r.len() - 1][c]])
                 .collect();
             assert_eq!(got, ends);
@@ -129,11 +129,11 @@ fn old_raw_samples_go_and_the_metrics_and_the_decimated_series_stay() {
     for key in ["metrics", "samples", "status", "outcomes"] {
         assert_eq!(after[key], before[key], "{key}");
     }
-    assert_eq!(coarse(&app, 2), d);
+    assert_eq!(coarse(&app, 3), d);
     // A plot finer than the stored series gets the stored series' columns.
     let fine = coarse(&app, 1200);
-    assert_eq!(fine["per_column"], 1000);
-    assert_eq!(fine["t_s"].as_array().unwrap().len(), 2 * 6);
+    assert_eq!(fine["per_column"], 250);
+    assert_eq!(fine["t_s"].as_array().unwrap().len(), 2 * 22);
     // The recent session keeps its raw samples.
     let (_, recent_rows) = samples(&app, &t, recent);
     assert_eq!(recent_rows.len(), 2000);

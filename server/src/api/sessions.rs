@@ -958,8 +958,8 @@ pub struct DecimatedQuery {
 pub struct Decimated {
     /// Samples it stands for.
     pub samples: usize,
-    /// Samples per column: as few as fill the columns asked for, and a multiple of 1000 once
-    /// that is 1000 or more (then read from the session's stored series).
+    /// Samples per column: as few as fill the columns asked for, and a multiple of 250 once
+    /// that is 250 or more (then read from the session's stored series).
     pub per_column: usize,
     /// Per column its first and last time (s): two values per column.
     pub t_s: Vec<f64>,

@@ -12,9 +12,10 @@ use super::{Error, Store};
 use crate::rt::control::Sample;
 use crate::session::decimate::Decimator;
 
-/// Samples per stored column: 1 s at 1 kHz, 1 800 columns for a 30-minute session (a report's
-/// plot is 1 200 px wide), about 1 kB per session-second before compression.
-pub const PER: usize = 1000;
+/// Samples per stored column: 0.25 s at 1 kHz, so that a report's 1200-column plot of any
+/// session of 5 minutes or more comes from the stored series (7 200 columns for 30 minutes);
+/// about 4.3 kB per session-second before compression.
+pub const PER: usize = 250;
 /// Channels: the per-joint columns of [`Sample::COLUMNS`] for three joints.
 pub const CHANNELS: usize = Sample::COLUMNS.len() * 3;
 const ZSTD_LEVEL: i32 = 19;
