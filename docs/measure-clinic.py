@@ -24,10 +24,8 @@ By default the database is a throwaway cluster of tests/postgres/cluster.sh in /
 """
 
 import argparse
-import http.client
 import json
 import os
-import statistics
 import subprocess
 import sys
 import tempfile
@@ -36,71 +34,12 @@ import time
 import urllib.parse
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-from measure_common import ROOT, PASSWORD  # noqa: E402
+from measure_common import ROOT, Node, stats  # noqa: E402
 from measure_host import commit, command, load  # noqa: E402
 
 CLUSTER = os.path.join(ROOT, "tests", "postgres", "cluster.sh")
 BOUNDS = {"target": "error", "theta_max_deg": {"FE": 5, "AA": 5, "PS": 5},
           "theta_v_max_deg_s": {"FE": 10, "AA": 10, "PS": 10}}
-
-
-class Node:
-    def __init__(self, binary, db, robot):
-        env = dict(os.environ, CARPAL_ADMIN_PASSWORD=PASSWORD, RUST_LOG="warn")
-        args = [binary, "serve", "--bind", "127.0.0.1:0", "--db", db, "--clock", "wall",
-                "--robot", robot]
-        self.robot = robot
-        self.proc = subprocess.Popen(args, stdout=subprocess.PIPE, text=True, env=env)
-        for line in self.proc.stdout:
-            if line.startswith("listening on "):
-                u = urllib.parse.urlparse(line.split()[-1])
-                self.host, self.port = u.hostname, u.port
-                break
-        threading.Thread(target=lambda: [None for _ in self.proc.stdout], daemon=True).start()
-        self.token = None
-        self.token = self.client().call("POST", "/auth/login",
-                                        {"username": "admin", "password": PASSWORD})["token"]
-
-    def client(self):
-        return Client(self)
-
-    def stop(self):
-        self.proc.terminate()
-        self.proc.wait(timeout=60)
-
-
-class Client:
-    """One kept-alive connection to a node, as the node's admin."""
-
-    def __init__(self, node):
-        self.node = node
-        self.conn = http.client.HTTPConnection(node.host, node.port, timeout=60)
-
-    def call(self, method, path, body=None, raw=False):
-        headers = {}
-        data = None
-        if body is not None:
-            data = json.dumps(body)
-            headers["Content-Type"] = "application/json"
-        if self.node.token:
-            headers["Authorization"] = "Bearer " + self.node.token
-        self.conn.request(method, "/api/v1" + path, body=data, headers=headers)
-        r = self.conn.getresponse()
-        text = r.read()
-        if r.status >= 300:
-            raise RuntimeError(f"{self.node.robot}: {method} {path}: {r.status} {text[:300]!r}")
-        if raw:
-            return text
-        return json.loads(text) if text else None
-
-
-def stats(xs):
-    if not xs:
-        return {"n": 0}
-    xs = sorted(xs)
-    q = lambda p: xs[min(len(xs) - 1, int(round(p * (len(xs) - 1))))]  # noqa: E731
-    return {"n": len(xs), "p50_ms": round(q(0.5), 3), "p99_ms": round(q(0.99), 3),
-            "max_ms": round(xs[-1], 3), "mean_ms": round(statistics.fmean(xs), 3)}
 
 
 def db_size(url, name):

@@ -18,63 +18,16 @@ show, before its own 0.5 s reading interval). Kept-alive connections, as a dashb
 """
 
 import argparse
-import http.client
 import json
 import os
-import statistics
 import subprocess
 import sys
 import tempfile
 import time
-import urllib.parse
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-from measure_common import ROOT, PASSWORD  # noqa: E402
+from measure_common import ROOT, Node, stats  # noqa: E402
 from measure_host import commit, command, load  # noqa: E402
-
-
-class Node:
-    def __init__(self, binary, db, robot):
-        env = dict(os.environ, CARPAL_ADMIN_PASSWORD=PASSWORD, RUST_LOG="warn")
-        args = [binary, "serve", "--bind", "127.0.0.1:0", "--db", db, "--clock", "wall",
-                "--robot", robot]
-        self.proc = subprocess.Popen(args, stdout=subprocess.PIPE, text=True, env=env)
-        for line in self.proc.stdout:
-            if line.startswith("listening on "):
-                u = urllib.parse.urlparse(line.split()[-1])
-                self.host, self.port = u.hostname, u.port
-                break
-        self.conn = http.client.HTTPConnection(self.host, self.port, timeout=60)
-        self.token = None
-        self.token = self.call("POST", "/auth/login",
-                               {"username": "admin", "password": PASSWORD})["token"]
-
-    def call(self, method, path, body=None):
-        headers = {}
-        data = None
-        if body is not None:
-            data = json.dumps(body)
-            headers["Content-Type"] = "application/json"
-        if self.token:
-            headers["Authorization"] = "Bearer " + self.token
-        self.conn.request(method, "/api/v1" + path, body=data, headers=headers)
-        r = self.conn.getresponse()
-        text = r.read()
-        if r.status >= 300:
-            raise RuntimeError(f"{method} {path}: {r.status} {text[:300]!r}")
-        return json.loads(text) if text else None
-
-    def stop(self):
-        self.proc.terminate()
-        self.proc.wait(timeout=60)
-
-
-def stats(xs):
-    xs = sorted(xs)
-    q = lambda p: xs[min(len(xs) - 1, int(round(p * (len(xs) - 1))))]  # noqa: E731
-    return {"n": len(xs), "p50_ms": round(q(0.5), 3), "p90_ms": round(q(0.9), 3),
-            "p99_ms": round(q(0.99), 3), "max_ms": round(xs[-1], 3),
-            "mean_ms": round(statistics.fmean(xs), 3)}
 
 
 def main():

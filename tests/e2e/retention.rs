@@ -129,6 +129,11 @@ fn old_raw_samples_go_and_the_metrics_and_the_decimated_series_stay() {
     for key in ["metrics", "samples", "status", "outcomes"] {
         assert_eq!(after[key], before[key], "{key}");
     }
+    assert!(before["raw_samples_removed_at"].is_null(), "{before}");
+    let removed = after["raw_samples_removed_at"]
+        .as_str()
+        .expect("when they went");
+    assert!(detail.contains(removed), "{detail}");
     assert_eq!(coarse(&app, 3), d);
     // A plot finer than the stored series gets the stored series' columns.
     let fine = coarse(&app, 1200);

@@ -541,7 +541,7 @@ mod tests {
                 n += 1;
             }
         }
-        assert_eq!(n, 15);
+        assert_eq!(n, 16);
     }
 
     /// Every error is declared as a problem document; every route but the public ones declares

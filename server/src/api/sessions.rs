@@ -424,6 +424,7 @@ async fn find(state: &AppState, id: i64) -> ApiResult<Session> {
         notes_by: notes.as_ref().and_then(|(_, by)| by.clone()),
         notes_at: notes.map(|(at, _)| at),
     });
+    s.raw_samples_removed_at = state.store.raw_removed_at(id).await?;
     Ok(s)
 }
 
@@ -775,7 +776,13 @@ async fn export(
     what: &str,
 ) -> ApiResult<(String, String)> {
     let session = find(state, id).await?;
-    raw_samples_kept(state, id).await?;
+    if let Some(at) = &session.raw_samples_removed_at {
+        return Err(ApiError::Gone(format!(
+            "the raw samples of session {id} were removed on {at} by the retention policy \
+             (--keep-raw-samples-days); its metrics, outcomes, notes and decimated series \
+             (GET /api/v1/sessions/{id}/samples/decimated) are kept"
+        )));
+    }
     let code = state
         .store
         .patient(session.patient_id)
@@ -929,18 +936,6 @@ pub async fn samples_csv(
         Body::from_stream(futures_util::StreamExt::fuse(body)),
     )
         .into_response())
-}
-
-/// 410 when retention (`--keep-raw-samples-days`) removed a session's raw samples.
-async fn raw_samples_kept(state: &AppState, id: i64) -> ApiResult<()> {
-    match state.store.raw_removed_at(id).await? {
-        None => Ok(()),
-        Some(at) => Err(ApiError::Gone(format!(
-            "the raw samples of session {id} were removed on {at} by the retention policy \
-             (--keep-raw-samples-days); its metrics, outcomes, notes and decimated series \
-             (GET /api/v1/sessions/{id}/samples/decimated) are kept"
-        ))),
-    }
 }
 
 /// Decimation settings.

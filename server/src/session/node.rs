@@ -64,6 +64,9 @@ pub async fn heartbeat(node: Arc<Node>, store: Store, robot: Arc<Robot>) {
     let mut last_beat: Option<Instant> = None;
     let mut written = None;
     let mut stopped_for_loss = false;
+    // Beats in a row not written: logged at the first and then every 30th (a database outage
+    // is one line every half minute, not one a second), and when they are written again.
+    let mut failures = 0u32;
     loop {
         tick.tick().await;
         let st = robot.status();
@@ -77,6 +80,10 @@ pub async fn heartbeat(node: Arc<Node>, store: Store, robot: Arc<Robot>) {
             .await
         {
             Ok(true) => {
+                if failures > 0 {
+                    tracing::info!("heartbeat written again, after {failures} not written");
+                    failures = 0;
+                }
                 last_ok = Instant::now();
                 written = Some(now);
                 stopped_for_loss = false;
@@ -104,7 +111,10 @@ pub async fn heartbeat(node: Arc<Node>, store: Store, robot: Arc<Robot>) {
                 }
             }
             Err(e) => {
-                tracing::warn!("heartbeat not written: {e}");
+                if failures.is_multiple_of(30) {
+                    tracing::warn!("heartbeat not written ({} in a row): {e}", failures + 1);
+                }
+                failures = failures.saturating_add(1);
                 if last_ok.elapsed() >= LOST_AFTER && st.session_id.is_some() {
                     tracing::error!(
                         "no heartbeat written for {:?}: e-stop, other nodes may count this \

@@ -76,6 +76,10 @@ pub struct Session {
     /// Who started it and who last wrote its notes, from the audit log (in the answers about one
     /// session; null in lists).
     pub signed: Option<Signed>,
+    /// When retention (`--keep-raw-samples-days`) removed its raw samples (RFC 3339 UTC): its
+    /// CSV and Parquet exports are then 410, its metrics, outcomes, notes and decimated series
+    /// stay. In the answers about one session; null in lists and while the samples are kept.
+    pub raw_samples_removed_at: Option<String>,
     /// What the record still lacks: `notes.stop_reason` when it ended early (an e-stop, a stop,
     /// a fault, an interruption) and nobody has said why.
     pub missing: Vec<String>,
@@ -247,6 +251,7 @@ impl TryFrom<Row> for Session {
             missing: Vec::new(),
             notes: r.notes.as_deref().map(decode).transpose()?,
             signed: None,
+            raw_samples_removed_at: None,
         }
         .with_missing())
     }

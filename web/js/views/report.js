@@ -37,7 +37,9 @@ export async function render(main, { parts, app }) {
     h('h1', `Report: session ${id}`, p ? h('span.muted', ` · ${p.code}`) : null),
     h('div.buttons',
       // The server names the file (patient code, date): `download` without a name keeps it.
-      can(app.user, 'export') && s.samples > 0 ? h('a.button.secondary#csv-download', { href: csvUrl, download: '' }, 'Download CSV') : null,
+      ...(can(app.user, 'export') && s.samples > 0 && !s.raw_samples_removed_at ? [
+        h('a.button.secondary#csv-download', { href: csvUrl, download: '' }, 'Download CSV'),
+        h('a.button.secondary#parquet-download', { href: `/api/v1/sessions/${id}/samples.parquet`, download: '' }, 'Download Parquet')] : []),
       h('button.secondary#print-report', { type: 'button', onclick: () => window.print() }, 'Print'),
       p ? h('a.button.secondary', { href: `#/history/${p.id}` }, 'Patient history') : null)),
   h('dl.summary',
@@ -46,7 +48,9 @@ export async function render(main, { parts, app }) {
     h('dt', 'Date'), h('dd', fmtDateTime(s.started_at || s.scheduled_for)),
     h('dt', 'Exercise'), h('dd#what-ran', whatRan(s)),
     h('dt', 'Status'), h('dd', statusBadge(s.status, s.reason)),
-    h('dt', 'Length'), h('dd', `${lengthText(s.duration_s)} planned${ran !== null ? `, ${lengthText(ran)} run` : ''}`)));
+    h('dt', 'Length'), h('dd', `${lengthText(s.duration_s)} planned${ran !== null ? `, ${lengthText(ran)} run` : ''}`),
+    ...(s.raw_samples_removed_at ? [h('dt', 'Recording'), h('dd#raw-removed',
+      `Full-rate samples removed ${fmtDateTime(s.raw_samples_removed_at)} (the clinic's retention policy); the plots show the kept range of every quarter second.`)] : [])));
 
   main.append(notesForm(s, app));
   // An assessment's result is on its own page; outcomes are an exercise's.
