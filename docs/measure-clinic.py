@@ -18,7 +18,9 @@ simulated robot on the wall clock (1 kHz), against one PostgreSQL database.
   is in the figure). The live WebSocket is not part of this load.
 - At the end: each session's status, samples stored and dropped against the periods it ran, its
   control loop's wake-up p99 and late share (periods woken more than 1 ms late); the database's
-  growth (`pg_database_size`) per robot-hour of session; every node's `GET /metrics` counters
+  growth (`pg_database_size`, which includes the e-stop node's short records) per robot-hour
+  of session, and the long sessions' sample chunks and stored decimated series per
+  session-second; every node's `GET /metrics` counters
   of samples lost and storage errors; and the report's decimated series of each session, timed.
 By default the database is a throwaway cluster of tests/postgres/cluster.sh in /tmp.
 """
@@ -48,9 +50,21 @@ def db_size(url, name):
     return int(out.strip())
 
 
+def stored_bytes(url, ids):
+    """Bytes of sample chunks and of stored decimated series of the sessions `ids`."""
+    q = ("SELECT (SELECT SUM(length(data)) FROM sample_chunks WHERE session_id IN ({0})), "
+         "(SELECT SUM(length(data)) FROM session_envelopes WHERE session_id IN ({0}))")
+    out = subprocess.check_output(
+        ["psql", "-qAtX", url, "-c", q.format(",".join(map(str, ids)))], text=True)
+    chunks, series = out.strip().split("|")
+    return int(chunks or 0), int(series or 0)
+
+
 def dashboard(node, session_id, stop, times, errors):
     c = node.client()
-    paths = ["/robots", "/device", f"/sessions/{session_id}", "/sessions?limit=20"]
+    paths = ["/robots", "/device", "/sessions?limit=20"]
+    if session_id is not None:
+        paths.insert(2, f"/sessions/{session_id}")
     while not stop.is_set():
         t_cycle = time.monotonic()
         for p in paths:
@@ -139,7 +153,7 @@ def main():
             n.client().call("POST", f"/sessions/{sid}/start")
         t_start = time.monotonic()
         for n, sid in zip(nodes, sessions + [None]):
-            th = threading.Thread(target=dashboard, args=(n, sid or 0, stop, times, errors),
+            th = threading.Thread(target=dashboard, args=(n, sid, stop, times, errors),
                                   daemon=True)
             th.start()
             threads.append(th)
@@ -168,6 +182,7 @@ def main():
         load1 = load()
         time.sleep(3.0)  # the last chunks and the stored series
         size1 = db_size(db, dbname)
+        chunk_bytes, series_bytes = stored_bytes(db, sessions)
         per_session = []
         for n, sid in zip(nodes, sessions):
             s = ends[sid]
@@ -208,7 +223,11 @@ def main():
             "rest_errors": errors[:20], "rest_error_count": len(errors),
             "estop_ms": {k: {m: stats(v) for m, v in d.items()} for k, d in est.items()},
             "database_bytes": {"before": size0, "after": size1, "robot_hours": robot_hours,
-                               "per_robot_hour": round((size1 - size0) / robot_hours)},
+                               "per_robot_hour": round((size1 - size0) / robot_hours),
+                               "sample_chunks_per_session_s":
+                                   round(chunk_bytes / (len(sessions) * args.session_s)),
+                               "decimated_series_per_session_s":
+                                   round(series_bytes / (len(sessions) * args.session_s))},
         }
         with open(args.out, "w") as f:
             json.dump(result, f, indent=1)
