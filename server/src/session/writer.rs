@@ -264,6 +264,14 @@ async fn run(
                 health.ends().remove(&id);
                 health.succeeded();
                 let _ = robot.finished.send(id);
+                // The decimated series the report plots and retention keeps, once the end is
+                // recorded and counted (reading the samples again takes up to a second); made
+                // again when first asked for if it cannot be stored now.
+                if stored > 0
+                    && let Err(e) = store.make_envelope(id).await
+                {
+                    tracing::warn!(session = id, "cannot store the decimated series: {e}");
+                }
                 return;
             }
         }
@@ -341,11 +349,4 @@ async fn finish(
         json!({"type": "state", "session_id": id, "status": end.status.as_str(),
                "reason": end.reason}),
     );
-    // The decimated series the report plots and retention keeps; made again when first asked
-    // for if it cannot be stored now.
-    if stored > 0
-        && let Err(e) = store.make_envelope(id).await
-    {
-        tracing::warn!(session = id, "cannot store the decimated series: {e}");
-    }
 }
